@@ -1,0 +1,1 @@
+"""ftbsysid.gap"""

@@ -1,0 +1,45 @@
+"""Helpers of the ingest tests: where the samples are, and how to corrupt copies of them."""
+
+from __future__ import annotations
+
+import shutil
+import warnings
+from pathlib import Path
+from typing import Callable
+
+import h5py
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent.parent
+SAMPLES = REPO.parent / "shared" / "reference" / "samples"
+
+
+def sample(name: str) -> Path:
+    p = SAMPLES / name
+    if not p.exists():
+        pytest.skip(f"sample {p} not available")
+    return p
+
+
+def mutated(src: Path, dst: Path, fn: Callable[[h5py.File], None] | None = None) -> Path:
+    """Copy an HDF5 file object by object and apply fn to the copy."""
+    with h5py.File(src, "r") as a, h5py.File(dst, "w") as b:
+        for k, v in a.attrs.items():
+            b.attrs[k] = v
+        for k in a:
+            a.copy(a[k], b, name=k)
+        if fn is not None:
+            fn(b)
+    return dst
+
+
+def replace(h: h5py.File, path: str, data) -> None:
+    """Replace a dataset keeping its attributes."""
+    attrs = dict(h[path].attrs)
+    del h[path]
+    d = h.create_dataset(path, data=data)
+    for k, v in attrs.items():
+        d.attrs[k] = v
+
+

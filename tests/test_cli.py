@@ -1,0 +1,82 @@
+"""The command line: exit codes, one-line errors, JSON output, terminal-safe text."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import h5py
+from typer.testing import CliRunner
+
+from ftbsysid.cli import EXIT_BAD_INPUT, app
+
+runner = CliRunner()
+
+
+def test_help():
+    r = runner.invoke(app, ["--help"])
+    assert r.exit_code == 0
+    for cmd in ("inspect", "datasets", "demo"):
+        assert cmd in r.output
+
+
+def test_inspect_sample_text_and_json(small_campaign):
+    r = runner.invoke(app, ["inspect", str(small_campaign)])
+    assert r.exit_code == 0, r.output
+    assert "run_0001 (wind_off)" in r.output and "offset" in r.output and "0 refused" in r.output
+    r = runner.invoke(app, ["inspect", str(small_campaign), "--json"])
+    doc = json.loads(r.output)
+    assert len(doc["runs"]) == 6 and doc["bad"] == []
+    free = [x for x in doc["runs"] if x["kind"] == "free"][0]
+    assert [e["label"] for e in free["events"]] == ["release", "stop"]
+    assert set(free["clocks"]) == {"suspension", "blowing"}
+
+
+def test_missing_path_is_one_line_exit_2(tmp_path):
+    r = runner.invoke(app, ["inspect", str(tmp_path / "nope.h5")])
+    assert r.exit_code == EXIT_BAD_INPUT
+    assert "nope.h5" in r.output and "Traceback" not in r.output
+    assert len(r.output.strip().splitlines()) == 1
+
+
+def test_corrupt_file_exit_2(tmp_path):
+    f = tmp_path / "broken.h5"
+    f.write_bytes(b"not hdf5 at all")
+    r = runner.invoke(app, ["inspect", str(f)])
+    assert r.exit_code == EXIT_BAD_INPUT
+    assert "broken.h5" in r.output and "Traceback" not in r.output
+
+
+def test_campaign_with_a_bad_file_lists_it(small_campaign, tmp_path):
+    camp = tmp_path / "camp"
+    shutil.copytree(small_campaign, camp)
+    (camp / "zz_broken.h5").write_bytes(b"")
+    r = runner.invoke(app, ["inspect", str(camp)])
+    assert r.exit_code == 0
+    assert "zz_broken.h5" in r.output and "1 refused" in r.output
+
+
+def test_terminal_escapes_in_notes_are_not_printed_raw(small_campaign, tmp_path):
+    src = sorted(small_campaign.glob("*.h5"))[-1]
+    dst = tmp_path / "hostile.h5"
+    shutil.copy(src, dst)
+    with h5py.File(dst, "r+") as f:
+        f.attrs["operator_notes"] = "red \x1b[31mALERT\x1b[0m \x07 done"
+    r = runner.invoke(app, ["inspect", str(dst)])
+    assert r.exit_code == 0
+    assert "\x1b" not in r.output and "\x07" not in r.output
+    assert "\\x1b[31mALERT" in r.output
+
+
+def test_datasets_make_bad_params(tmp_path):
+    p = tmp_path / "p.json"
+    p.write_text('{"model": {"tau_q": 1}}')
+    r = runner.invoke(app, ["datasets", "make", str(tmp_path / "out"), "--params", str(p)])
+    assert r.exit_code == EXIT_BAD_INPUT
+    assert "model.tau_q" in r.output and "Traceback" not in r.output
+
+
+def test_datasets_make_refuses_to_overwrite(small_campaign):
+    r = runner.invoke(app, ["datasets", "make", str(small_campaign)])
+    assert r.exit_code == EXIT_BAD_INPUT
+    assert "already holds a campaign" in r.output
