@@ -1,0 +1,359 @@
+"""Typed, frozen fit results with one documented JSON schema.
+
+Every fit (static database, step fit, free fit, augmented fits of the gap diagnosis)
+returns a :class:`FitResult`. Its :meth:`FitResult.to_dict` is the ``--json`` document:
+
+.. code-block:: text
+
+    {
+      "schema": "ftbsysid.fit/1",
+      "kind": "step" | "free" | "static" | ...,
+      "parameters": {name: {"value", "stderr", "unit", ["stderr_bootstrap"], ["stderr_white"],
+                            ["fixed"], ["note"]}},
+      "correlation": {"names": [...], "matrix": [[...]]},
+      "fit": {"cost", "rms": {channel: value}, "iterations", "converged", "status",
+              "warnings": [...], "n_data", "n_runs"},
+      "divergence": {...} or null,
+      "extra": {...},                      # fit-specific tables (per-run fits, static tables)
+      "provenance": {"package", "version", "command", "inputs": [{"path", "sha256"}], "seed",
+                     "created_utc"}
+    }
+
+Parameter names are model.md's (``tau_l``, ``C_pd``, ``D_gdd``, ...). Values are SI;
+``unit`` says which. Other tools read these keys: keep them stable.
+
+The text report (:meth:`FitResult.report`) and the notebook view
+(:meth:`FitResult._repr_html_`) come from one table builder, :func:`parameter_rows`.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import html
+import json
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from ftbsysid.model.params import PAPER_TABLE1, PAPER_TABLE2, UNITS
+
+SCHEMA = "ftbsysid.fit/1"
+
+
+def _f(x: Any) -> Any:
+    """JSON-safe float (NaN and Inf become null)."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def jsonable(v: Any) -> Any:
+    """Convert numpy scalars/arrays and nested containers to JSON-safe values."""
+    if isinstance(v, Mapping):
+        return {str(k): jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return jsonable(v.tolist())
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return _f(v)
+    if isinstance(v, complex):
+        return {"re": _f(v.real), "im": _f(v.imag)}
+    if hasattr(v, "to_dict"):
+        return jsonable(v.to_dict())
+    return v
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One estimated (or fixed) parameter.
+
+    Attributes
+    ----------
+    value : float
+        Estimate, SI [unit].
+    stderr : float or None
+        One-sigma uncertainty (the primary one: Cramer-Rao with coloured-residual
+        correction for output-error fits) [unit].
+    unit : str
+    stderr_bootstrap : float or None
+        Bootstrap over runs, a second opinion [unit].
+    stderr_white : float or None
+        The uncorrected Cramer-Rao bound (white residuals assumed) [unit].
+    fixed : bool
+        Held at its value, not estimated.
+    note : str
+        E.g. why a value is poorly determined.
+    """
+
+    value: float
+    stderr: float | None = None
+    unit: str = ""
+    stderr_bootstrap: float | None = None
+    stderr_white: float | None = None
+    fixed: bool = False
+    note: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"value": _f(self.value), "stderr": _f(self.stderr), "unit": self.unit}
+        if self.stderr_bootstrap is not None:
+            d["stderr_bootstrap"] = _f(self.stderr_bootstrap)
+        if self.stderr_white is not None:
+            d["stderr_white"] = _f(self.stderr_white)
+        if self.fixed:
+            d["fixed"] = True
+        if self.note:
+            d["note"] = self.note
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "Estimate":
+        def g(k: str) -> float | None:
+            v = d.get(k)
+            return None if v is None else float(v)
+
+        return cls(
+            value=float(d["value"]), stderr=g("stderr"), unit=str(d.get("unit", "")),
+            stderr_bootstrap=g("stderr_bootstrap"), stderr_white=g("stderr_white"),
+            fixed=bool(d.get("fixed", False)), note=str(d.get("note", "")),
+        )
+
+    @property
+    def relative(self) -> float | None:
+        """stderr / |value| (None when either is missing or the value is 0)."""
+        if self.stderr is None or self.value == 0:
+            return None
+        return abs(self.stderr / self.value)
+
+
+@dataclass(frozen=True)
+class FitInfo:
+    """How the fit went."""
+
+    cost: float | None = None
+    rms: Mapping[str, float] = field(default_factory=dict)
+    iterations: int | None = None
+    converged: bool = True
+    status: str = "ok"
+    warnings: tuple[str, ...] = ()
+    n_data: int | None = None
+    n_runs: int | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "cost": _f(self.cost), "rms": {k: _f(v) for k, v in self.rms.items()},
+            "iterations": self.iterations, "converged": bool(self.converged), "status": self.status,
+            "warnings": list(self.warnings), "n_data": self.n_data, "n_runs": self.n_runs,
+        }
+
+
+@dataclass(frozen=True)
+class Provenance:
+    """Where a result came from."""
+
+    command: str = ""
+    inputs: tuple[tuple[str, str], ...] = ()
+    seed: int | None = None
+    version: str = ""
+    created_utc: str = ""
+
+    @classmethod
+    def collect(cls, paths: Iterable[str | Path] = (), seed: int | None = None,
+                command: str | None = None) -> "Provenance":
+        """Hash the input files and note the version, the command line and the time."""
+        from ftbsysid import __version__
+
+        ins = []
+        for p in paths:
+            p = Path(p)
+            h = hashlib.sha256()
+            with open(p, "rb") as f:
+                for chunk in iter(lambda: f.read(1 << 20), b""):
+                    h.update(chunk)
+            ins.append((str(p), h.hexdigest()))
+        return cls(
+            command=command if command is not None else " ".join(sys.argv),
+            inputs=tuple(ins), seed=seed, version=__version__,
+            created_utc=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "package": "ftbsysid", "version": self.version, "command": self.command,
+            "inputs": [{"path": p, "sha256": h} for p, h in self.inputs], "seed": self.seed,
+            "created_utc": self.created_utc,
+        }
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Result of any fit: parameters with sigma, correlation, fit status, provenance.
+
+    Attributes
+    ----------
+    kind : str
+        ``"step"``, ``"free"``, ``"static"``, ...
+    parameters : mapping
+        Name (model.md) -> :class:`Estimate`, in display order.
+    correlation_names : tuple of str
+        The estimated parameters the correlation matrix refers to.
+    correlation : ndarray or None
+        Correlation matrix of those parameters.
+    fit : FitInfo
+    divergence : mapping or None
+        The divergence check (free fit), JSON-safe.
+    extra : mapping
+        Fit-specific, JSON-safe content (per-run fits, static tables, ...).
+    provenance : Provenance
+    """
+
+    kind: str
+    parameters: Mapping[str, Estimate]
+    correlation_names: tuple[str, ...] = ()
+    correlation: np.ndarray | None = None
+    fit: FitInfo = field(default_factory=FitInfo)
+    divergence: Mapping[str, Any] | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+    provenance: Provenance = field(default_factory=Provenance)
+
+    # -- output ---------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        corr = None
+        if self.correlation is not None:
+            corr = {"names": list(self.correlation_names), "matrix": jsonable(np.asarray(self.correlation))}
+        return {
+            "schema": SCHEMA,
+            "kind": self.kind,
+            "parameters": {k: v.to_dict() for k, v in self.parameters.items()},
+            "correlation": corr,
+            "fit": self.fit.to_dict(),
+            "divergence": jsonable(self.divergence) if self.divergence is not None else None,
+            "extra": jsonable(self.extra),
+            "provenance": self.provenance.to_dict(),
+        }
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, ensure_ascii=False, allow_nan=False)
+
+    def value(self, name: str) -> float:
+        return self.parameters[name].value
+
+    def report(self) -> str:
+        """Plain-text report: status, warnings, the parameter table."""
+        rows = parameter_rows(self)
+        head = ["parameter", "value", "+-sigma", "(%)", "bootstrap", "unit", "paper"]
+        table = [head] + [[r["name"], r["value"], r["stderr"], r["rel"], r["bootstrap"], r["unit"], r["paper"]]
+                          for r in rows]
+        widths = [max(len(str(row[i])) for row in table) for i in range(len(head))]
+        lines = [f"{self.kind} fit: {self.fit.status} (converged: {'yes' if self.fit.converged else 'NO'})"]
+        if self.fit.cost is not None:
+            lines.append(f"  cost {self.fit.cost:.6g}, {self.fit.n_data or 0} data, {self.fit.n_runs or 0} run(s)")
+        if self.fit.rms:
+            lines.append("  residual rms: " + ", ".join(f"{k} {v:.4g}" for k, v in self.fit.rms.items()))
+        for row in table:
+            lines.append("  " + "  ".join(str(c).rjust(w) if i else str(c).ljust(w) for i, (c, w) in enumerate(zip(row, widths))))
+        for w in self.fit.warnings:
+            lines.append(f"  warning: {w}")
+        if self.divergence:
+            d = self.divergence
+            lines.append(f"  divergence predicted: {d.get('predicted')}  ({d.get('summary', '')})")
+        return "\n".join(lines)
+
+    def _repr_html_(self) -> str:
+        rows = parameter_rows(self)
+        cells = "".join(
+            "<tr>" + "".join(f"<td>{html.escape(str(r[k]))}</td>" for k in ("name", "value", "stderr", "rel", "bootstrap", "unit", "paper")) + "</tr>"
+            for r in rows
+        )
+        warn = "".join(f"<li>{html.escape(w)}</li>" for w in self.fit.warnings)
+        return (
+            f"<div><b>{html.escape(self.kind)} fit</b>: {html.escape(self.fit.status)}"
+            f"<table><tr><th>parameter</th><th>value</th><th>&plusmn;&sigma;</th><th>%</th>"
+            f"<th>bootstrap</th><th>unit</th><th>paper</th></tr>{cells}</table>"
+            + (f"<ul>{warn}</ul>" if warn else "") + "</div>"
+        )
+
+    # -- input ----------------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "FitResult":
+        """Read a fit document (``--json`` output, or a hand-written parameter file in the
+        same schema: only ``parameters`` is required)."""
+        params = {k: Estimate.from_dict(v if isinstance(v, Mapping) else {"value": v})
+                  for k, v in d.get("parameters", {}).items()}
+        corr = d.get("correlation") or None
+        fit = d.get("fit") or {}
+        return cls(
+            kind=str(d.get("kind", "given")),
+            parameters=params,
+            correlation_names=tuple(corr["names"]) if corr else (),
+            correlation=np.asarray(corr["matrix"], float) if corr else None,
+            fit=FitInfo(
+                cost=fit.get("cost"), rms=fit.get("rms") or {}, iterations=fit.get("iterations"),
+                converged=bool(fit.get("converged", True)), status=str(fit.get("status", "ok")),
+                warnings=tuple(fit.get("warnings") or ()), n_data=fit.get("n_data"), n_runs=fit.get("n_runs"),
+            ),
+            divergence=d.get("divergence"),
+            extra=d.get("extra") or {},
+        )
+
+
+def paper_value(name: str) -> float | None:
+    """The paper's Table 1 or 2 value of a parameter, for reference columns only."""
+    for src in (PAPER_TABLE1, PAPER_TABLE2):
+        if hasattr(src, name):
+            return float(getattr(src, name))
+    return None
+
+
+def _fmt(x: float | None) -> str:
+    if x is None or not math.isfinite(x):
+        return "-"
+    return f"{x:.4g}"
+
+
+def parameter_rows(result: FitResult) -> list[dict[str, str]]:
+    """The parameter table as strings: the one builder of text and HTML views."""
+    rows = []
+    for name, e in result.parameters.items():
+        rel = e.relative
+        rows.append({
+            "name": name,
+            "value": _fmt(e.value),
+            "stderr": "fixed" if e.fixed else _fmt(e.stderr),
+            "rel": "-" if rel is None or e.fixed else f"{100 * rel:.1f}",
+            "bootstrap": _fmt(e.stderr_bootstrap),
+            "unit": e.unit or UNITS.get(name, ""),
+            "paper": _fmt(paper_value(name)),
+        })
+    return rows
+
+
+def correlation_warnings(names: Sequence[str], corr: np.ndarray, threshold: float = 0.9) -> list[str]:
+    """Name the pairs of parameters the data cannot separate (|r| above ``threshold``)."""
+    out = []
+    n = len(names)
+    for i in range(n):
+        for j in range(i + 1, n):
+            r = float(corr[i, j])
+            if abs(r) >= threshold:
+                out.append(f"{names[i]} and {names[j]} are strongly correlated (r = {r:+.3f}): "
+                           "the data cannot separate them well")
+    return out
+
+
+def write_json(path: str | Path, result: FitResult | Mapping[str, Any]) -> Path:
+    """Write a result document atomically."""
+    from ftbsysid._util import atomic_write_text
+
+    doc = result.to_dict() if isinstance(result, FitResult) else jsonable(result)
+    return atomic_write_text(path, json.dumps(doc, indent=2, ensure_ascii=False, allow_nan=False) + "\n")
