@@ -34,9 +34,13 @@ T = TypeVar("T")
 def _user_errors() -> tuple[type[BaseException], ...]:
     """Exception types that mean 'bad input' (exit 2), never shown as a traceback."""
     from ftbsysid.datasets import BadSpec, CampaignExists
+    from ftbsysid.fits.free import FreeFitError
+    from ftbsysid.fits.static import StaticFitError
+    from ftbsysid.fits.step import StepFitError
     from ftbsysid.ingest import BadRunFile
 
-    return (BadRunFile, BadSpec, CampaignExists, FileNotFoundError, NotADirectoryError, PermissionError)
+    return (BadRunFile, BadSpec, CampaignExists, FileNotFoundError, NotADirectoryError, PermissionError,
+            StepFitError, StaticFitError, FreeFitError, json.JSONDecodeError)
 
 
 def _run(fn: Callable[[], T]) -> T:
@@ -94,6 +98,137 @@ def inspect(
 
     code = _run(go)
     raise typer.Exit(code)
+
+
+def _campaign(path: Optional[Path]):
+    """Load a campaign folder (the current folder when none is given)."""
+    from ftbsysid.ingest import BadRunFile, load_campaign
+
+    folder = path or Path.cwd()
+    if not folder.is_dir():
+        raise BadRunFile(str(folder), "(folder)", "not a campaign folder")
+    camp = load_campaign(folder)
+    for f, why in camp.bad:
+        typer.echo(f"skipped: {_one_line(why)}", err=True)
+    return camp
+
+
+def _step_runs(paths: List[Path]):
+    """Step runs from files and/or campaign folders."""
+    from ftbsysid.ingest import load
+
+    runs = []
+    for p in paths or [Path.cwd()]:
+        if p.is_dir():
+            runs += list(_campaign(p).step)
+        else:
+            runs.append(load(p))
+    return runs
+
+
+def _finish(result: Any, json_out: Optional[Path], quiet: bool) -> int:
+    from ftbsysid.fits.result import write_json
+
+    if not quiet:
+        typer.echo(_one_line_block(result.report()))
+    if json_out is not None:
+        write_json(json_out, result.to_dict())
+        if not quiet:
+            typer.echo(f"wrote {json_out}")
+    fit = result.to_dict()["fit"]
+    return EXIT_OK if fit.get("converged", True) else EXIT_FAILED
+
+
+def _one_line_block(text: str) -> str:
+    from ftbsysid._util import safe_text
+
+    return safe_text(text)
+
+
+@app.command()
+def static(
+    campaign: Optional[Path] = typer.Argument(None, help="Campaign folder (default: the current folder)."),
+    out: Optional[Path] = typer.Option(None, "-o", "--out", help="Write the static database (HDF5)."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the result as JSON."),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Static database: hold means, tables over phi, gamma and C_mu, derivatives, C_B and D_B."""
+
+    def go() -> int:
+        from ftbsysid.fits.result import Provenance, write_json
+        from ftbsysid.fits.static import build_static_database
+
+        camp = _campaign(campaign)
+        db = build_static_database(camp)
+        res = db.to_result(Provenance.collect([r.meta.path for r in camp.static]), runs=camp.free)
+        if not quiet:
+            typer.echo(_one_line_block(db.report()))
+        if out is not None:
+            db.save_hdf5(out)
+            if not quiet:
+                typer.echo(f"wrote {out}")
+        if json_out is not None:
+            write_json(json_out, res)
+        return EXIT_OK
+
+    raise typer.Exit(_run(go))
+
+
+@app.command("fit-step")
+def fit_step(
+    paths: List[Path] = typer.Argument(None, help="Step run files or campaign folders (default: the current folder)."),
+    delay: bool = typer.Option(False, "--delay", help="Also fit a dead time per channel."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the result as JSON."),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Blowing lags tau_l, tau_n (and gains, dead time) from step runs, jointly and per run."""
+
+    def go() -> int:
+        from ftbsysid.fits.step import StepFit
+
+        runs = _step_runs(paths or [])
+        if not runs:
+            from ftbsysid.ingest import BadRunFile
+
+            raise BadRunFile(str(paths[0] if paths else Path.cwd()), "@kind", "no step runs found")
+        return _finish(StepFit(delay=delay).fit(runs), json_out, quiet)
+
+    raise typer.Exit(_run(go))
+
+
+@app.command("fit-free")
+def fit_free(
+    campaign: Optional[Path] = typer.Argument(None, help="Campaign folder (default: the current folder)."),
+    static_db: Optional[Path] = typer.Option(None, "--static", help="Static database (HDF5) from 'ftbsysid static -o'."),
+    blowing: Optional[Path] = typer.Option(None, "--blowing", help="Fit JSON with tau_l, tau_n (default: fit the campaign's step runs)."),
+    refine_static: bool = typer.Option(False, "--refine-static", help="Refine the static tables jointly (prior from the holds)."),
+    bootstrap: int = typer.Option(0, "--bootstrap", help="Bootstrap resamples over runs (0: none)."),
+    outputs: str = typer.Option("phi,gamma", "--outputs", help="Fitted outputs: phi,gamma[,gamma_dd,M_phi,M_gamma]."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the result as JSON."),
+    seed: int = typer.Option(0, "--seed"),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Output-error fit of C_pd ... D_gdd, tau_phi, tau_gamma to all free runs, with the divergence check."""
+
+    def go() -> int:
+        from ftbsysid.fits.free import FreeFit
+        from ftbsysid.fits.static import build_static_database, load_static_database
+        from ftbsysid.fits.step import StepFit
+
+        camp = _campaign(campaign)
+        db = load_static_database(static_db) if static_db else build_static_database(camp)
+        if blowing is not None:
+            lags: Any = json.loads(blowing.read_text(encoding="utf-8"))
+        elif camp.step:
+            lags = StepFit().fit(camp.step)
+        else:
+            lags = None
+            typer.echo("warning: no step runs and no --blowing file: tau_l, tau_n at their defaults", err=True)
+        est = FreeFit(outputs=[o.strip() for o in outputs.split(",") if o.strip()], refine_static=refine_static,
+                      bootstrap=bootstrap, seed=seed)
+        return _finish(est.fit(camp, db, blowing=lags), json_out, quiet)
+
+    raise typer.Exit(_run(go))
 
 
 @datasets_app.command("make")

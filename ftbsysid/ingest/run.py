@@ -363,7 +363,8 @@ def _events(raw: RawRun, cols: dict[str, np.ndarray], rig: dict[str, Any],
             out.append(Event("release", tr, "detected"))
         if "stop" not in have:
             ts = seg.detect_stop(t, cols["phi"], cols["gamma"], cols["phi_d"], cols["gamma_d"],
-                                 rig["phi_limit"], rig["gamma_limit"], tr)
+                                 rig["phi_limit"], rig["gamma_limit"], tr,
+                                 allow_arrest=not given)
             if ts is not None:
                 out.append(Event("stop", ts, "detected"))
     if raw.kind == "step" and "step" not in have:

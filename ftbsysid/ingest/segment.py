@@ -16,8 +16,11 @@ the data (source ``"detected"``):
   the phi (or gamma) excursion is found by fitting ``sqrt|x - x0|`` linearly in time
   (a constant acceleration gives a parabola) and taking its zero.
 * ``stop``: after release, the first time ``|phi|`` or ``|gamma|`` comes within 0.3 deg
-  of its stop limit, or, failing that, the motion is arrested (both rates below
-  0.05 rad/s for 100 ms after the attitude has moved by more than 2 deg).
+  of its stop limit, or, failing that and only when the file has no ``/events`` at all,
+  the motion is arrested abruptly (both rates fall below 0.05 rad/s within 50 ms of a
+  speed above 0.2 rad/s and stay there for 100 ms, after the attitude has moved by more
+  than 2 deg). A file that gives its events and no stop did not stop: a stable run
+  settles smoothly and is not cut short.
 * ``step`` (step runs): the first time the command has moved by half of its largest
   change from its initial value.
 """
@@ -189,8 +192,12 @@ def detect_release(t: np.ndarray, phi: np.ndarray, gamma: np.ndarray,
 
 def detect_stop(t: np.ndarray, phi: np.ndarray, gamma: np.ndarray, phi_d: np.ndarray,
                 gamma_d: np.ndarray, phi_limit: float, gamma_limit: float,
-                t_release: float) -> float | None:
-    """Time the motion reaches a stop or is arrested [s], or None."""
+                t_release: float, allow_arrest: bool = True) -> float | None:
+    """Time the motion reaches a stop or is arrested [s], or None.
+
+    An arrest away from the limits counts only with ``allow_arrest`` and only when it is
+    abrupt (the speed exceeded 0.2 rad/s in the 50 ms before): a stable run that settles
+    slows down smoothly and is not stopped."""
     after = t > t_release
     hit = after & ((np.abs(phi) >= phi_limit - STOP_MARGIN) |
                    (np.abs(gamma) >= gamma_limit - STOP_MARGIN))
@@ -200,9 +207,19 @@ def detect_stop(t: np.ndarray, phi: np.ndarray, gamma: np.ndarray, phi_d: np.nda
     dt = float(np.median(np.diff(t)))
     i_r = int(np.searchsorted(t, t_release))
     moved = np.maximum.accumulate(np.hypot(phi - phi[i_r], gamma - gamma[i_r])) > np.radians(2)
-    still = after & moved & (np.abs(phi_d) < 0.05) & (np.abs(gamma_d) < 0.05)
-    k = _sustained(still, max(2, int(round(0.1 / dt))))
-    return float(t[k]) if k is not None else None
+    if not allow_arrest:
+        return None
+    speed = np.hypot(phi_d, gamma_d)
+    w = max(1, int(round(0.05 / dt)))
+    recent = np.array([speed[max(0, i - w): i + 1].max() for i in range(speed.size)]) > 0.2
+    still = after & moved & (np.abs(phi_d) < 0.05) & (np.abs(gamma_d) < 0.05) & recent
+    k = _sustained(still, 2)
+    if k is None:
+        return None
+    # sustained: the rates stay low for 100 ms after the arrest
+    n = max(2, int(round(0.1 / dt)))
+    tail = slice(k, min(k + n, speed.size))
+    return float(t[k]) if np.all(speed[tail] < 0.05) else None
 
 
 def detect_step(t: np.ndarray, command: np.ndarray) -> float | None:

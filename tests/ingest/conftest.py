@@ -17,7 +17,7 @@ def campaign():
     from ftbsysid.ingest import load_campaign
 
     if not SAMPLES.exists():
-        pytest.skip("samples not available")
+        pytest.fail(f"the sample run logs are expected at {SAMPLES} (shared/ beside the repository)")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return load_campaign(SAMPLES)

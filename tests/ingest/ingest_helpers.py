@@ -18,7 +18,7 @@ SAMPLES = REPO.parent / "shared" / "reference" / "samples"
 def sample(name: str) -> Path:
     p = SAMPLES / name
     if not p.exists():
-        pytest.skip(f"sample {p} not available")
+        pytest.fail(f"sample {p} not found (shared/ is expected beside the repository)")
     return p
 
 

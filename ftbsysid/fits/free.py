@@ -1,0 +1,830 @@
+"""Free-motion fit: output-error least squares of the damping derivatives and lags.
+
+Paper Section V: C_pd, C_gd, C_pdd, D_pd, D_gd, D_gdd, tau_phi and tau_gamma are fitted
+to the phi and gamma histories of all free runs at once, from release to just before
+the stop, with the static tables and the blowing lags identified beforehand. The
+initial attitude and rates of each run are nuisance parameters.
+
+Shape (scikit-learn's habit): settings in ``FreeFit(...)``, data in ``.fit(...)``,
+results in the returned :class:`FreeFitResult` and on the estimator as ``result_``.
+
+Numerics. Every residual evaluation is one compiled call simulating all runs
+(:func:`ftbsysid.model.simulate_many_raw`); the Jacobian is built by forward differences
+in batches: all perturbed parameter vectors of the global parameters in one call, the
+initial conditions run by run (they touch only their own run), the table modes by
+linear combination of the packed table coefficients (the Hermite coefficients are
+linear in the node values). scipy's trust-region least squares does the rest.
+
+Uncertainty. Sigma = Cramer-Rao bound with Morelli and Klein's coloured-residual
+correction (:mod:`ftbsysid.uncertainty.colored`), plus the uncertainty of the static
+tables propagated to first order through the fit (the table's posterior modes from the
+static database: d theta / d z = -(S^T W S)^-1 S^T W dy/dz), or, with
+``refine_static=True``, the mode coefficients z are fitted jointly with a N(0, 1) prior
+and their uncertainty is part of the bound. A bootstrap over runs is a second opinion.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field, replace
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ftbsysid.fits.step import first_order_lag
+from ftbsysid.fits.result import (
+    Estimate,
+    FitInfo,
+    FitResult,
+    Provenance,
+    correlation_warnings,
+)
+from ftbsysid.model import ModelParams, StaticTables
+from ftbsysid.model import _kernel
+from ftbsysid.model.params import FREE_FIT_NAMES, PACKED_NAMES, UNITS, pack_params
+from ftbsysid.model.simulate import simulate_many_raw, simulate_raw
+from ftbsysid.model.tables import PackedTables
+from ftbsysid.uncertainty.colored import correlation, cramer_rao
+
+#: Output channels a free fit can use, and their column in the simulator output.
+OUTPUT_COLUMNS = {"phi": 0, "gamma": 1, "gamma_dd": 5, "M_phi": 10, "M_gamma": 11}
+_NX = 4  # nuisance parameters per run: phi0, gamma0, phi_d0, gamma_d0
+_NUISANCE = ("phi0", "gamma0", "phi_d0", "gamma_d0")
+_NUISANCE_SCALE = (0.01, 0.01, 0.05, 0.05)
+_EQ_COLUMNS = ("phi", "gamma", "phi_d", "gamma_d", "phi_dd", "gamma_dd", "M_phi", "M_gamma")
+
+
+class FreeFitError(ValueError):
+    """The free runs cannot be fitted (no free segment, too short, ...)."""
+
+
+# ---------------------------------------------------------------------------------------
+# data
+# ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FreeRunData:
+    """One free run, ready for the fitter.
+
+    Attributes
+    ----------
+    run_id, path : str
+    t0 : float
+        Acquisition time of the first fitted sample (the release) [s].
+    t : ndarray
+        Uniform grid from 0 [s].
+    y : ndarray
+        (N, no) measured outputs [SI].
+    cmu : ndarray
+        (N,) blowing command [-].
+    x0 : ndarray
+        (4,) first guess of phi0, gamma0, phi_d0, gamma_d0 [rad, rad/s].
+    sigma : ndarray
+        (no,) noise of each output from the locked segment before release [SI].
+    t_stop : float or None
+        Measured time of the stop after release [s], None if the run did not stop.
+    """
+
+    run_id: str
+    path: str
+    t0: float
+    t: np.ndarray
+    y: np.ndarray
+    cmu: np.ndarray
+    x0: np.ndarray
+    sigma: np.ndarray
+    t_stop: float | None
+    eq: Mapping[str, np.ndarray] = field(default_factory=dict)
+
+    def head(self, fraction: float) -> "FreeRunData":
+        """The first ``fraction`` of the run (at least 100 samples)."""
+        n = max(100, int(round(fraction * self.t.size)))
+        if n >= self.t.size:
+            return self
+        return replace(self, t=self.t[:n], y=self.y[:n], cmu=self.cmu[:n],
+                       eq={k: v[:n] for k, v in self.eq.items()})
+
+
+def _noise(x: np.ndarray) -> float:
+    """Noise level of a channel: std of the locked record, or from second differences."""
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if x.size < 20:
+        return float("nan")
+    d2 = np.diff(x, 2)
+    # white noise: var(d2) = 6 var(x); median absolute deviation for robustness
+    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6.0))
+
+
+def prepare_free_runs(runs: Sequence[Any], outputs: Sequence[str] = ("phi", "gamma")) -> list[FreeRunData]:
+    """Free segments of ``runs`` (``kind`` free or closed_loop) as :class:`FreeRunData`."""
+    out = []
+    for run in runs:
+        if run.kind not in ("free", "closed_loop"):
+            raise FreeFitError(f"{run.meta.path}: run {run.run_id} is a {run.kind} run, not a free run")
+        try:
+            seg = run.free_segment()
+        except KeyError as e:
+            raise FreeFitError(f"{run.meta.path}: {e.args[0]}") from None
+        if len(seg) < 50:
+            raise FreeFitError(f"{run.meta.path}: free segment of run {run.run_id} too short ({len(seg)} samples)")
+        t = seg["t"].to_numpy()
+        dt = float(np.median(np.diff(t)))
+        y = np.column_stack([seg[k].to_numpy(float) for k in outputs])
+        bad = ~np.all(np.isfinite(y), axis=1)
+        if bad.any():
+            raise FreeFitError(f"{run.meta.path}: run {run.run_id}: non-finite {outputs} in the free segment")
+        try:
+            locked = run.segment("locked")
+        except KeyError:
+            locked = seg.iloc[:0]
+        sig = []
+        for k in outputs:
+            s = _noise(locked[k].to_numpy()) if len(locked) >= 50 else float("nan")
+            if not math.isfinite(s) or s <= 0:
+                s = _noise(seg[k].to_numpy())
+            sig.append(max(s, 1e-12))
+        pre = locked.iloc[-200:] if len(locked) else seg.iloc[:5]
+        x0 = np.array([pre["phi"].mean(), pre["gamma"].mean(), 0.0, 0.0])
+        t_stop = run.meta.event("stop")
+        eq = {k: seg[k].to_numpy(float) for k in _EQ_COLUMNS if k in seg}
+        out.append(FreeRunData(
+            run_id=run.run_id, path=str(run.meta.path), t0=float(t[0]),
+            t=np.arange(t.size) * dt, y=y, cmu=np.ascontiguousarray(seg["cmu_command"].to_numpy(float)),
+            x0=x0, sigma=np.array(sig), t_stop=None if t_stop is None else float(t_stop - t[0]), eq=eq,
+        ))
+    return out
+
+
+def base_params_from_run(run: Any, **overrides: float) -> ModelParams:
+    """Model parameters with the rig constants of a run's ``/rig`` group."""
+    rig = run.meta.rig
+    names = {
+        "I_Mx": "I_Mx_kgm2", "I_My": "I_My_kgm2", "I_Mz": "I_Mz_kgm2", "I_Mxz": "I_Mxz_kgm2",
+        "I_A": "I_A_kgm2", "k_G": "k_G_Nm", "k_T": "k_T_Nm", "C_F": "C_F_Nms", "D_F": "D_F_Nms",
+        "phi_limit": "phi_limit", "gamma_limit": "gamma_limit",
+    }
+    vals = {k: float(rig[v]) for k, v in names.items() if v in rig and rig[v] is not None}
+    vals.update(overrides)
+    return ModelParams().replace(**vals)
+
+
+def default_parameters(base: ModelParams, names: Sequence[str] = FREE_FIT_NAMES):
+    """lmfit Parameters of a free fit: generic starting values (not the paper's), bounds
+    that keep the model physical, everything else fixed at ``base``.
+
+    The apparent-mass terms must leave the effective inertias positive:
+    C_pdd < I_Mx and D_gdd < min(I_My, I_Mz).
+    """
+    import lmfit
+
+    p = lmfit.Parameters()
+    start = {"C_pd": 0.0, "C_gd": 0.0, "C_pdd": 0.0, "D_pd": 0.0, "D_gd": 0.0, "D_gdd": 0.0,
+             "tau_phi": 0.03, "tau_gamma": 0.03}
+    for n in PACKED_NAMES:
+        v = float(getattr(base, n))
+        p.add(n, value=start.get(n, v) if n in names else v, vary=n in names)
+    p["tau_phi"].set(min=1e-3, max=1.0)
+    p["tau_gamma"].set(min=1e-3, max=1.0)
+    p["tau_l"].set(min=1e-3, max=1.0)
+    p["tau_n"].set(min=1e-3, max=1.0)
+    p["C_pdd"].set(max=0.9 * base.I_Mx)
+    p["D_gdd"].set(max=0.9 * min(base.I_My, base.I_Mz))
+    return p
+
+
+# ---------------------------------------------------------------------------------------
+# the problem: residuals and Jacobian
+# ---------------------------------------------------------------------------------------
+def _mode_arrays(m: Any) -> tuple[np.ndarray, np.ndarray]:
+    if hasattr(m, "M_phi"):
+        return np.asarray(m.M_phi, float), np.asarray(m.M_gamma, float)
+    a, b = m
+    return np.asarray(a, float), np.asarray(b, float)
+
+
+class _Problem:
+    """Residuals and sensitivities of the output-error problem over all runs."""
+
+    def __init__(self, data: list[FreeRunData], tables: StaticTables, theta: np.ndarray,
+                 vary: list[int], outputs: Sequence[str], modes: Sequence[Any], n_z: int,
+                 eff: np.ndarray):
+        self.data = data
+        self.tables = tables
+        self.theta0 = theta.copy()
+        self.vary = vary
+        self.cols = [OUTPUT_COLUMNS[k] for k in outputs]
+        self.no = len(self.cols)
+        pk = tables.packed()
+        self.pk = pk
+        self.coef0 = np.array(pk.coef)
+        self.modes = [StaticTables(tables.phi, tables.gamma, tables.cmu, *_mode_arrays(m)) for m in modes]
+        self.mode_coef = [np.array(m.packed().coef) for m in self.modes]
+        self.n_z = n_z  # fitted modes (the first n_z)
+        self.eff = eff
+        self.t_cat = np.ascontiguousarray(np.concatenate([d.t for d in data]))
+        self.c_cat = np.ascontiguousarray(np.concatenate([d.cmu for d in data]))
+        self.offsets = np.zeros(len(data) + 1, np.int64)
+        self.offsets[1:] = np.cumsum([d.t.size for d in data])
+        self.y = np.concatenate([d.y for d in data])
+        self.w = np.concatenate([np.broadcast_to(1.0 / d.sigma, d.y.shape) for d in data])
+        self.n_g = len(vary)
+        self.n_runs = len(data)
+        self.n_x = self.n_g + _NX * self.n_runs + n_z
+        self.nfev = 0
+
+    # -- parameter vector x = [global (vary), nuisance per run (4), z (n_z)] ----------
+    def split(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        th = self.theta0.copy()
+        th[self.vary] = x[: self.n_g]
+        ic = x[self.n_g: self.n_g + _NX * self.n_runs].reshape(self.n_runs, _NX)
+        z = x[self.n_g + _NX * self.n_runs:]
+        return th, ic, z
+
+    def packed(self, z: np.ndarray) -> PackedTables:
+        if z.size == 0 or not np.any(z):
+            return self.pk
+        coef = self.coef0.copy()
+        for k, zk in enumerate(z):
+            coef += zk * self.mode_coef[k]
+        return PackedTables(self.pk.phi, self.pk.gamma, self.pk.cmu, coef, self.pk.k0)
+
+    def x0_run(self, r: int, ic_r: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Initial state of run r: attitude and rates from ic_r, lags steady at the
+        release attitude (the model was locked there), on the table moved by z."""
+        d = self.data[r]
+        phi0, gam0, c0 = ic_r[0], ic_r[1], d.cmu[0]
+        m1, m2 = self.tables.M_AS(phi0, gam0)
+        f1, f2 = self.tables.F(phi0, gam0, c0)
+        for k, zk in enumerate(z):
+            if zk:
+                # a mode moves the total moment: its cmu = 0 part feeds lambda, the rest zeta
+                a0, b0 = self.modes[k].M_AS(phi0, gam0)
+                a, b = self.modes[k].evaluate(phi0, gam0, c0)
+                m1, m2 = m1 + zk * a0, m2 + zk * b0
+                f1, f2 = f1 + zk * (a - a0), f2 + zk * (b - b0)
+        x0 = np.zeros(10)
+        x0[:8] = [phi0, gam0, ic_r[2], ic_r[3], float(m1), float(m2), float(f1), float(f2)]
+        return x0
+
+    def x0s(self, ic: np.ndarray, z: np.ndarray) -> np.ndarray:
+        return np.vstack([self.x0_run(r, ic[r], z) for r in range(self.n_runs)])
+
+    def simulate(self, thetas: np.ndarray, pk: PackedTables, x0s: np.ndarray) -> np.ndarray:
+        """(m, N_total, no) outputs for m parameter vectors."""
+        m = thetas.shape[0]
+        out = np.empty((m, self.t_cat.size, _kernel.N_OUT))
+        stops = np.empty((m, self.n_runs), np.int64)
+        simulate_many_raw(np.ascontiguousarray(thetas), pk, self.t_cat, self.c_cat, self.offsets,
+                          np.ascontiguousarray(x0s), self.eff, out, stops)
+        self.nfev += m
+        return out[:, :, self.cols]
+
+    def simulate_run(self, r: int, theta: np.ndarray, pk: PackedTables, x0: np.ndarray) -> np.ndarray:
+        a, b = self.offsets[r], self.offsets[r + 1]
+        out = np.empty((b - a, _kernel.N_OUT))
+        simulate_raw(theta, pk, self.t_cat[a:b], self.c_cat[a:b], np.ascontiguousarray(x0), self.eff, out)
+        self.nfev += 1
+        return out[:, self.cols]
+
+    def outputs(self, x: np.ndarray) -> np.ndarray:
+        th, ic, z = self.split(x)
+        return self.simulate(th[None, :], self.packed(z), self.x0s(ic, z))[0]
+
+    def residual(self, x: np.ndarray) -> np.ndarray:
+        """Weighted residuals (y - model) / sigma, then the prior residuals of z."""
+        r = ((self.y - self.outputs(x)) * self.w).ravel()
+        z = x[self.n_g + _NX * self.n_runs:]
+        return np.concatenate([r, z]) if z.size else r
+
+    def sensitivities(self, x: np.ndarray, steps: np.ndarray, central: bool = False) -> np.ndarray:
+        """d(model output)/dx, unweighted, (N_total, no, n_x), by finite differences."""
+        th, ic, z = self.split(x)
+        pk = self.packed(z)
+        x0s = self.x0s(ic, z)
+        S = np.zeros((self.t_cat.size, self.no, self.n_x))
+        signs = (1.0, -1.0) if central else (1.0,)
+        base = None if central else self.simulate(th[None, :], pk, x0s)[0]
+        # global parameters: one batched call
+        if self.n_g:
+            outs = []
+            for sgn in signs:
+                thetas = np.repeat(th[None, :], self.n_g, axis=0)
+                for j, idx in enumerate(self.vary):
+                    thetas[j, idx] += sgn * steps[j]
+                outs.append(self.simulate(thetas, pk, x0s))
+            for j in range(self.n_g):
+                if central:
+                    S[:, :, j] = (outs[0][j] - outs[1][j]) / (2 * steps[j])
+                else:
+                    S[:, :, j] = (outs[0][j] - base) / steps[j]
+        # nuisance parameters: run by run (each touches only its own run)
+        for r in range(self.n_runs):
+            a, b = self.offsets[r], self.offsets[r + 1]
+            for k in range(_NX):
+                j = self.n_g + _NX * r + k
+                ys = []
+                for sgn in signs:
+                    icp = ic[r].copy()
+                    icp[k] += sgn * steps[j]
+                    ys.append(self.simulate_run(r, th, pk, self.x0_run(r, icp, z)))
+                S[a:b, :, j] = (ys[0] - ys[1]) / (2 * steps[j]) if central else (ys[0] - base[a:b]) / steps[j]
+        # table modes: perturbed packed coefficients
+        for k in range(self.n_z):
+            j = self.n_g + _NX * self.n_runs + k
+            ys = []
+            for sgn in signs:
+                zp = z.copy()
+                zp[k] += sgn * steps[j]
+                ys.append(self.simulate(th[None, :], self.packed(zp), self.x0s(ic, zp))[0])
+            S[:, :, j] = (ys[0] - ys[1]) / (2 * steps[j]) if central else (ys[0] - base) / steps[j]
+        return S
+
+    def mode_sensitivities(self, x: np.ndarray, k_modes: Sequence[int], step: float = 1.0) -> np.ndarray:
+        """d(output)/dz_k for table modes k that are not fitted (central differences of
+        +-1 prior sigma), (N_total, no, len(k_modes))."""
+        th, ic, z = self.split(x)
+        S = np.zeros((self.t_cat.size, self.no, len(k_modes)))
+        for i, k in enumerate(k_modes):
+            ys = []
+            for sgn in (1.0, -1.0):
+                zf = np.zeros(len(self.modes))
+                zf[: z.size] = z
+                zf[k] += sgn * step
+                ys.append(self.simulate(th[None, :], self.packed(zf), self.x0s(ic, zf))[0])
+            S[:, :, i] = (ys[0] - ys[1]) / (2 * step)
+        return S
+
+    def jac(self, x: np.ndarray, steps: np.ndarray, central: bool = True) -> np.ndarray:
+        # central differences: the valley of these fits is narrow (correlations above
+        # 0.99) and forward-difference errors stall the optimiser short of the minimum
+        S = self.sensitivities(x, steps, central=central)
+        J = -(S * self.w[:, :, None]).reshape(-1, self.n_x)
+        if self.n_z:
+            Jz = np.zeros((self.n_z, self.n_x))
+            Jz[np.arange(self.n_z), self.n_g + _NX * self.n_runs + np.arange(self.n_z)] = 1.0
+            J = np.vstack([J, Jz])
+        return J
+
+    def per_run(self, arr: np.ndarray) -> list[np.ndarray]:
+        return [arr[self.offsets[r]: self.offsets[r + 1]] for r in range(self.n_runs)]
+
+
+# ---------------------------------------------------------------------------------------
+# the estimator
+# ---------------------------------------------------------------------------------------
+#: Typical magnitudes: finite-difference steps and the optimiser's scaling.
+_SCALE = {"C_pd": 1e-3, "C_gd": 1e-3, "D_pd": 1e-3, "D_gd": 1e-3, "C_pdd": 1e-5, "D_gdd": 1e-4,
+          "tau_phi": 0.01, "tau_gamma": 0.01, "tau_l": 0.01, "tau_n": 0.01, "C_F": 1e-3, "D_F": 1e-3,
+          "I_Mx": 1e-4, "I_My": 1e-3, "I_Mz": 1e-3, "I_Mxz": 1e-4, "I_A": 1e-3, "k_G": 0.1, "k_T": 0.1}
+
+
+@dataclass(frozen=True)
+class FreeFitResult:
+    """What :meth:`FreeFit.fit` found.
+
+    Attributes
+    ----------
+    result : FitResult
+        The documented result (kind ``"free"``): parameters with stderr (Cramer-Rao,
+        coloured-residual corrected, plus the propagated table uncertainty),
+        ``stderr_white`` and ``stderr_bootstrap``, correlation, fit status, divergence.
+    params : ModelParams
+        All model parameters with the fitted ones in place.
+    names : tuple of str
+        The fitted global parameters, in the order of ``cov``.
+    cov : ndarray
+        Their covariance (total) [SI^2].
+    cov_parts : dict
+        ``"crb"`` (coloured), ``"white"``, ``"tables"`` (propagated) covariances.
+    initial_conditions : dict
+        run_id -> (phi0, gamma0, phi_d0, gamma_d0) [rad, rad/s].
+    z : ndarray
+        Fitted table-mode coefficients (empty unless ``refine_static``).
+    """
+
+    result: FitResult
+    params: ModelParams
+    names: tuple[str, ...]
+    cov: np.ndarray
+    cov_parts: Mapping[str, np.ndarray]
+    initial_conditions: Mapping[str, tuple[float, float, float, float]]
+    z: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def to_dict(self) -> dict[str, Any]:
+        return self.result.to_dict()
+
+    def report(self) -> str:
+        return self.result.report()
+
+    def _repr_html_(self) -> str:
+        return self.result._repr_html_()
+
+    @property
+    def stderr(self) -> dict[str, float]:
+        return {n: float(math.sqrt(max(self.cov[i, i], 0.0))) for i, n in enumerate(self.names)}
+
+
+def _apply_user_params(p: Any, user: Any) -> None:
+    """Merge the caller's settings: lmfit Parameters, or a mapping name -> value or
+    {"value", "vary", "min", "max"}."""
+    if user is None:
+        return
+    items = user.items() if hasattr(user, "items") else []
+    for name, spec in items:
+        if name not in p:
+            raise KeyError(f"unknown model parameter {name!r}")
+        if hasattr(spec, "value") and hasattr(spec, "vary"):  # lmfit.Parameter
+            p[name].set(value=spec.value, vary=spec.vary, min=spec.min, max=spec.max)
+        elif isinstance(spec, Mapping):
+            p[name].set(**{k: spec[k] for k in ("value", "vary", "min", "max") if k in spec})
+        else:
+            p[name].set(value=float(spec))
+
+
+def blowing_lags(blowing: Any) -> dict[str, float]:
+    """tau_l and tau_n from a step-fit result, a fit document, or a mapping."""
+    if blowing is None:
+        return {}
+    if hasattr(blowing, "to_fit_result"):
+        blowing = blowing.to_fit_result()
+    if isinstance(blowing, FitResult):
+        return {k: blowing.parameters[k].value for k in ("tau_l", "tau_n") if k in blowing.parameters}
+    if isinstance(blowing, Mapping):
+        src = blowing.get("parameters", blowing)
+        out = {}
+        for k in ("tau_l", "tau_n"):
+            if k in src:
+                v = src[k]
+                out[k] = float(v["value"] if isinstance(v, Mapping) else v)
+        return out
+    raise TypeError(f"cannot read blowing lags from {type(blowing).__name__}")
+
+
+class FreeFit:
+    """Output-error fit of the free-motion parameters.
+
+    Parameters
+    ----------
+    params : lmfit.Parameters or mapping, optional
+        Overrides of starting values, bounds and which parameters vary (any model.md
+        name; by default the eight of ``FREE_FIT_NAMES`` vary from generic starting
+        values and the rig constants are fixed at the file's values).
+    outputs : sequence of str
+        Fitted outputs: ``phi`` and ``gamma`` (default), optionally also ``gamma_dd``,
+        ``M_phi``, ``M_gamma``, each weighted by its noise measured before release.
+    refine_static : bool
+        Fit the table modes jointly with the dynamic parameters, each with its N(0, 1)
+        prior from the holds. The free runs then correct the table where they see it.
+        Off by default: with the modes truncated to the leading ones the joint fit can
+        move the damping derivatives to absorb table error outside the modes' span, and
+        its bound does not show it (measured: errors of 10 to 20 sigma on the roll
+        derivatives of the demo campaign); the default propagation is conservative.
+    n_refine : int, optional
+        How many modes to refine (the leading ones; default all that act on the runs).
+    propagate_tables : bool
+        Add the first-order effect of the table uncertainty (all modes not refined) to
+        the parameter covariance.
+    bootstrap : int
+        Number of bootstrap resamples over runs (0: none).
+    seed : int
+        Seed of the bootstrap.
+    max_nfev : int
+        Iteration limit of the optimiser (Jacobian evaluations).
+    effects : Effects, optional
+        Unmodelled effects to include in the model (gap diagnosis).
+    start : {"equation_error", "generic"}
+        Starting values: from an equation-error regression on the balance moments
+        (default), or generic ones (zero damping, 30 ms lags); ``params`` overrides both.
+    horizons : sequence of float
+        Fractions of each run fitted in turn (the last is always the whole run).
+    divergence : bool
+        Run the divergence check (:mod:`ftbsysid.fits.divergence`) on the result.
+    """
+
+    def __init__(self, params: Any = None, *, outputs: Sequence[str] = ("phi", "gamma"),
+                 refine_static: bool = False, n_refine: int | None = None, propagate_tables: bool = True,
+                 bootstrap: int = 0, seed: int = 0, max_nfev: int = 100, effects: Any = None,
+                 start: str = "equation_error", horizons: Sequence[float] = (0.5, 1.0),
+                 divergence: bool = True):
+        unknown = set(outputs) - set(OUTPUT_COLUMNS)
+        if unknown:
+            raise ValueError(f"unknown output(s) {sorted(unknown)}; choose from {sorted(OUTPUT_COLUMNS)}")
+        self.params = params
+        self.outputs = tuple(outputs)
+        self.refine_static = refine_static
+        self.n_refine = n_refine
+        self.propagate_tables = propagate_tables
+        self.bootstrap = bootstrap
+        self.seed = seed
+        self.max_nfev = max_nfev
+        self.effects = effects
+        if start not in ("equation_error", "generic"):
+            raise ValueError("start must be 'equation_error' or 'generic'")
+        self.start = start
+        self.divergence = divergence
+        self.horizons = tuple(horizons) if horizons and horizons[-1] >= 1.0 else (*tuple(horizons or ()), 1.0)
+
+    # -- main entry ------------------------------------------------------------------
+    def fit(self, runs: Any, static: Any, blowing: Any = None, base: ModelParams | None = None,
+            provenance: Provenance | None = None) -> FreeFitResult:
+        """Fit all free runs at once.
+
+        Parameters
+        ----------
+        runs : Campaign or sequence of Run
+            Free runs (a Campaign's ``free`` runs are taken).
+        static : StaticDatabase or StaticTables
+            Static tables; a database also brings the table-uncertainty modes.
+        blowing : step-fit result, fit document or mapping, optional
+            tau_l, tau_n (they matter only for runs with blowing).
+        base : ModelParams, optional
+            Fixed parameters; default: the rig constants of the first run.
+        """
+        from scipy.optimize import least_squares
+
+        runs = list(runs.free) if hasattr(runs, "free") else list(runs)
+        if not runs:
+            raise FreeFitError("no free runs to fit")
+        tables = static.tables if hasattr(static, "tables") else static
+        data = prepare_free_runs(runs, self.outputs)
+        modes = _relevant_modes(getattr(static, "modes", ()) or (), data)
+        base = base or base_params_from_run(runs[0], **blowing_lags(blowing))
+        P = default_parameters(base)
+        start = equation_error_start(data, tables, base) if self.start == "equation_error" else None
+        if start:
+            for n, v in start.items():
+                if P[n].vary:
+                    P[n].set(value=float(np.clip(v, P[n].min, P[n].max)))
+        _apply_user_params(P, self.params)
+        theta = np.array([P[n].value for n in PACKED_NAMES], float)
+        vary = [i for i, n in enumerate(PACKED_NAMES) if P[n].vary]
+        names = tuple(PACKED_NAMES[i] for i in vary)
+        n_z = (len(modes) if self.n_refine is None else min(self.n_refine, len(modes))) if self.refine_static else 0
+        eff = _effects_array(self.effects)
+        prob = _Problem(data, tables, theta, vary, self.outputs, modes, n_z, eff)
+
+        lo = [P[n].min for n in names] + [-np.inf] * (_NX * len(data)) + [-np.inf] * n_z
+        hi = [P[n].max for n in names] + [np.inf] * (_NX * len(data)) + [np.inf] * n_z
+        x0 = np.concatenate([[P[n].value for n in names], np.concatenate([d.x0 for d in data]), np.zeros(n_z)])
+        scale = np.concatenate([[max(abs(P[n].value), _SCALE.get(n, 1e-3)) for n in names],
+                                np.tile(_NUISANCE_SCALE, len(data)), np.ones(n_z)])
+        steps = np.concatenate([1e-4 * scale[: len(names)], np.tile([1e-5, 1e-5, 1e-4, 1e-4], len(data)),
+                                np.full(n_z, 1e-2)])
+        x0 = np.clip(x0, np.asarray(lo, float) + 1e-12 * scale, np.asarray(hi, float) - 1e-12 * scale)
+        # Divergent motion makes the output-error cost multimodal: fit the first part of
+        # each run first (where the model cannot yet run away), then the whole of it.
+        nfev = 0
+        for frac in self.horizons:
+            p_h = prob if frac >= 1.0 else _Problem([d.head(frac) for d in data], tables, theta, vary,
+                                                    self.outputs, modes, n_z, eff)
+            sol = _solve(p_h, x0, steps, lo, hi, scale, self.max_nfev)
+            x0 = sol.x
+            nfev += int(sol.njev or 0)
+        x = sol.x
+        warns: list[str] = []
+        converged = bool(sol.status > 0)
+        if not converged:
+            warns.append(f"the optimiser stopped without converging ({sol.message})")
+        at_bound = [n for j, n in enumerate(names) if np.isfinite(lo[j]) and abs(x[j] - lo[j]) < 1e-6 * scale[j]
+                    or np.isfinite(hi[j]) and abs(x[j] - hi[j]) < 1e-6 * scale[j]]
+        if at_bound:
+            warns.append("parameter(s) at a bound: " + ", ".join(at_bound) + " (sigma not meaningful)")
+
+        # -- uncertainty: coloured Cramer-Rao over all x, then the globals' block
+        S = prob.sensitivities(x, steps, central=True)
+        model_y = prob.outputs(x)
+        resid = (prob.y - model_y)
+        w = prob.w
+        sens_w = [s * wr[:, :, None] for s, wr in zip(prob.per_run(S), prob.per_run(w))]
+        res_w = [r * wr for r, wr in zip(prob.per_run(resid), prob.per_run(w))]
+        prior = np.zeros((prob.n_x, prob.n_x))
+        if n_z:
+            iz = np.arange(prob.n_x - n_z, prob.n_x)
+            prior[iz, iz] = 1.0
+        crb = cramer_rao(sens_w, res_w, np.ones(prob.no), prior_information=prior if n_z else None)
+        g = np.arange(len(names))
+        cov_crb = crb.cov[np.ix_(g, g)]
+        cov_white = crb.cov_white[np.ix_(g, g)]
+        cov_tab = np.zeros_like(cov_crb)
+        A_glob = np.zeros((len(names), 0))
+        k_prop = list(range(n_z, len(modes))) if self.propagate_tables else []
+        if k_prop:
+            Sz = prob.mode_sensitivities(x, k_prop)
+            Sw = (S * w[:, :, None]).reshape(-1, prob.n_x)
+            Szw = (Sz * w[:, :, None]).reshape(-1, len(k_prop))
+            M = Sw.T @ Sw + prior
+            A = np.linalg.lstsq(M, Sw.T @ Szw, rcond=None)[0]  # d x / d z
+            cov_tab = (A @ A.T)[np.ix_(g, g)]
+            A_glob = A[g, :]
+        cov = cov_crb + cov_tab
+        sig = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+
+        # -- bootstrap over runs: a second opinion on the data part
+        boot_sd = None
+        if self.bootstrap and len(data) >= 2:
+            boot_sd, nfail = self._bootstrap(prob, x, lo, hi, scale, steps, len(names))
+            if nfail:
+                warns.append(f"{nfail} of {self.bootstrap} bootstrap refits did not converge")
+            crb_sd = np.sqrt(np.clip(np.diag(cov_crb), 0, None))
+            dis = [n for j, n in enumerate(names)
+                   if boot_sd[j] > 0 and crb_sd[j] > 0 and not (0.5 < boot_sd[j] / crb_sd[j] < 2.0)]
+            if dis:
+                warns.append("bootstrap over runs and Cramer-Rao sigma disagree by more than a factor 2 for: "
+                             + ", ".join(dis) + (f" (only {len(data)} runs: the bootstrap is coarse)" if len(data) < 8 else ""))
+
+        tab_dom = [n for j, n in enumerate(names) if cov_tab[j, j] > 9.0 * max(cov_crb[j, j], 1e-300)]
+        if tab_dom:
+            warns.append("the uncertainty of the static tables dominates the sigma of " + ", ".join(tab_dom)
+                         + " (more static holds along the free runs' path would shrink it)")
+        corr = correlation(cov)
+        warns += correlation_warnings(names, corr, 0.9)
+        poor = [f"{n} (+-{100 * sig[j] / abs(x[j]):.0f} %)" for j, n in enumerate(names)
+                if x[j] != 0 and sig[j] > 0.5 * abs(x[j])]
+        if poor:
+            warns.append("poorly determined by these data: " + ", ".join(poor))
+        infl = crb.inflation[: len(names)]
+        if np.nanmax(infl) > 1.5:
+            warns.append(f"residuals are coloured: sigma inflated up to {np.nanmax(infl):.1f}x over the white bound")
+
+        theta_hat = theta.copy()
+        theta_hat[vary] = x[: len(names)]
+        fitted = ModelParams(**{n: float(v) for n, v in zip(PACKED_NAMES, theta_hat)})
+        ic = x[len(names): len(names) + _NX * len(data)].reshape(len(data), _NX)
+        z = x[len(x) - n_z:] if n_z else np.zeros(0)
+
+        params: dict[str, Estimate] = {}
+        for j, n in enumerate(names):
+            params[n] = Estimate(value=float(x[j]), stderr=float(sig[j]), unit=UNITS.get(n, ""),
+                                 stderr_white=float(math.sqrt(max(cov_white[j, j], 0.0))),
+                                 stderr_bootstrap=None if boot_sd is None else float(boot_sd[j]))
+        for n in ("tau_l", "tau_n", "C_F", "D_F"):
+            if n not in params:
+                params[n] = Estimate(value=float(getattr(fitted, n)), unit=UNITS.get(n, ""), fixed=True)
+        rms = {k: float(np.sqrt(np.mean(resid[:, i] ** 2))) for i, k in enumerate(self.outputs)}
+        noise = {f"{k}_noise": float(np.sqrt(np.mean(np.concatenate([d.sigma[i:i + 1] ** 2 for d in data]))))
+                 for i, k in enumerate(self.outputs)}
+        extra = {
+            "outputs": list(self.outputs),
+            "noise": noise,
+            "lag_cutoff": list(crb.max_lag),
+            "sigma_parts": {n: {"crb": float(math.sqrt(max(cov_crb[j, j], 0))),
+                                "white": float(math.sqrt(max(cov_white[j, j], 0))),
+                                "tables": float(math.sqrt(max(cov_tab[j, j], 0)))} for j, n in enumerate(names)},
+            "per_run": [
+                {"run_id": d.run_id, "file": d.path, "t_release": d.t0, "n_samples": int(d.t.size),
+                 "phi0": float(ic[r, 0]), "gamma0": float(ic[r, 1]), "phi_d0": float(ic[r, 2]),
+                 "gamma_d0": float(ic[r, 3]),
+                 "rms": {k: float(np.sqrt(np.mean(rr[:, i] ** 2))) for i, k in enumerate(self.outputs)}}
+                for r, (d, rr) in enumerate(zip(data, prob.per_run(resid)))
+            ],
+            "table_modes": {"refined": int(n_z), "propagated": len(k_prop), "z": z.tolist()},
+        }
+        prov = provenance or Provenance.collect([d.path for d in data], seed=self.seed)
+        res = FitResult(
+            kind="free", parameters=params, correlation_names=names, correlation=corr,
+            fit=FitInfo(cost=float(sol.cost), rms=rms, iterations=nfev, converged=converged,
+                        status="ok" if converged else "not converged", warnings=tuple(warns),
+                        n_data=int(resid.size), n_runs=len(data)),
+            extra=extra, provenance=prov,
+        )
+        if self.divergence:
+            from ftbsysid.fits.divergence import divergence_check
+
+            deriv = getattr(static, "derivatives", None) or {}
+            ssig = {k: v.get("sigma") for k, v in (deriv.get("regression") or {}).items()}
+            eq = getattr(static, "equilibrium", None)
+            eq = (eq["phi"], eq["gamma"]) if eq else None
+            dirs = []
+            if k_prop and eq is not None:
+                for i, k in enumerate(k_prop):
+                    gr = prob.modes[k].gradient(eq[0], eq[1])
+                    dirs.append((A_glob[:, i], [gr[0, 0], gr[0, 1], gr[1, 0], gr[1, 1]]))
+            div = divergence_check(
+                fitted, tables, cov=cov_crb if dirs else cov, names=names, static_sigma=ssig, runs=data,
+                initial_conditions={d.run_id: ic[r] for r, d in enumerate(data)},
+                equilibrium=eq, table_directions=dirs,
+            )
+            res = replace(res, divergence=div)
+        self.result_ = FreeFitResult(
+            result=res, params=fitted, names=names, cov=cov,
+            cov_parts={"crb": cov_crb, "white": cov_white, "tables": cov_tab},
+            initial_conditions={d.run_id: tuple(float(v) for v in ic[r]) for r, d in enumerate(data)},
+            z=z,
+        )
+        return self.result_
+
+    def _bootstrap(self, prob: _Problem, x: np.ndarray, lo, hi, scale, steps, n_g: int):
+        """Refit on runs drawn with replacement; returns the std of the global parameters."""
+        from scipy.optimize import least_squares
+
+        rng = np.random.default_rng(self.seed)
+        n = prob.n_runs
+        draws = []
+        nfail = 0
+        for _ in range(self.bootstrap):
+            idx = rng.integers(0, n, n)
+            data = [prob.data[i] for i in idx]
+            bp = _Problem(data, prob.tables, prob.theta0, prob.vary, self.outputs, prob.modes, prob.n_z, prob.eff)
+            ic = x[n_g: n_g + _NX * n].reshape(n, _NX)[idx].ravel()
+            xb = np.concatenate([x[:n_g], ic, x[n_g + _NX * n:]])
+            nuis_lo = [-np.inf] * (_NX * n)
+            lo_b = list(lo[:n_g]) + nuis_lo + list(lo[n_g + _NX * n:])
+            hi_b = list(hi[:n_g]) + [np.inf] * (_NX * n) + list(hi[n_g + _NX * n:])
+            sc = np.concatenate([scale[:n_g], np.tile(_NUISANCE_SCALE, n), scale[n_g + _NX * n:]])
+            st = np.concatenate([steps[:n_g], np.tile([1e-5, 1e-5, 1e-4, 1e-4], n), steps[n_g + _NX * n:]])
+            try:
+                s = least_squares(bp.residual, xb, jac=lambda v: bp.jac(v, st), bounds=(lo_b, hi_b), x_scale=sc,
+                                  method="trf", max_nfev=30, ftol=1e-8, xtol=1e-8)
+                if s.status <= 0:
+                    nfail += 1
+                draws.append(s.x[:n_g])
+            except (ValueError, np.linalg.LinAlgError):
+                nfail += 1
+        D = np.array(draws)
+        return (D.std(axis=0, ddof=1) if len(D) > 1 else np.full(n_g, np.nan)), nfail
+
+
+def _relevant_modes(modes: Sequence[Any], data: Sequence[FreeRunData]) -> tuple[Any, ...]:
+    """The table modes that act on these runs: those of the no-blowing surface (they move
+    every level) and those of the blowing levels the runs use, largest first."""
+    used = {round(float(c), 6) for d in data for c in np.unique(d.cmu)}
+    out = []
+    for m in modes:
+        level = getattr(m, "level", 0.0)
+        if level == 0.0 or any(abs(level - u) < 1e-4 for u in used):
+            out.append(m)
+    return tuple(sorted(out, key=lambda m: -float(getattr(m, "variance", 0.0))))
+
+
+def _solve(prob: _Problem, x0: np.ndarray, steps: np.ndarray, lo, hi, scale: np.ndarray, max_nfev: int):
+    """Levenberg-Marquardt (MINPACK), which follows the narrow valleys of these fits far
+    better than the trust-region reflective method; the bounds (positive lags, positive
+    effective inertias) are rarely active, and when LM ends outside them the bounded
+    trust-region method takes over from the clipped point."""
+    from scipy.optimize import least_squares
+
+    lo = np.asarray(lo, float)
+    hi = np.asarray(hi, float)
+    sol = least_squares(prob.residual, x0, jac=lambda v: prob.jac(v, steps), method="lm", x_scale=scale,
+                        max_nfev=max_nfev, ftol=1e-12, xtol=1e-12, gtol=1e-12)
+    if np.all(sol.x > lo) and np.all(sol.x < hi):
+        return sol
+    xc = np.clip(sol.x, lo + 1e-9 * scale, hi - 1e-9 * scale)
+    return least_squares(prob.residual, xc, jac=lambda v: prob.jac(v, steps), bounds=(lo, hi), x_scale=scale,
+                         method="trf", max_nfev=max_nfev, ftol=1e-12, xtol=1e-12, gtol=1e-12)
+
+
+def _effects_array(effects: Any) -> np.ndarray:
+    from ftbsysid.model.effects import NO_EFFECTS_ARRAY
+
+    return NO_EFFECTS_ARRAY if effects is None else effects.kernel_array()
+
+
+# ---------------------------------------------------------------------------------------
+# starting values: equation error on the balance moments
+# ---------------------------------------------------------------------------------------
+def equation_error_start(data: Sequence[FreeRunData], tables: StaticTables, base: ModelParams,
+                         taus: np.ndarray | None = None) -> dict[str, float] | None:
+    """Starting values by equation error (paper Eq. 8) on the measured balance moments.
+
+    For each lag tau on a grid, the lagged static moment lambda = lag_tau(M^AS(phi,
+    gamma)) is computed from the measured attitude; then M_phi^A - lambda1 - zeta1 is
+    regressed on (phi_d, gamma_d, phi_dd) and M_gamma^A - lambda2 - zeta2 on (phi_d,
+    gamma_d, gamma_dd); the tau with the smallest residual wins. Output-error fits of
+    divergent motion are multimodal: this puts the start in the right basin. Returns
+    None when the runs lack the balance channels.
+    """
+    need = set(_EQ_COLUMNS)
+    if not data or any(not need <= set(d.eq) for d in data):
+        return None
+    taus = np.geomspace(0.003, 0.3, 40) if taus is None else taus
+    cat = {k: np.concatenate([d.eq[k] for d in data]) for k in _EQ_COLUMNS}
+    if not all(np.all(np.isfinite(v)) for v in cat.values()):
+        return None
+    out: dict[str, float] = {}
+    for ch, (Mcol, regs, names, tname, zname) in {
+        0: ("M_phi", ("phi_d", "gamma_d", "phi_dd"), ("C_pd", "C_gd", "C_pdd"), "tau_phi", "tau_l"),
+        1: ("M_gamma", ("phi_d", "gamma_d", "gamma_dd"), ("D_pd", "D_gd", "D_gdd"), "tau_gamma", "tau_n"),
+    }.items():
+        best = None
+        X = np.column_stack([cat[k] for k in regs])
+        for tau in taus:
+            lam = []
+            for d in data:
+                dt = float(d.t[1] - d.t[0])
+                mas = tables.M_AS(d.eq["phi"], d.eq["gamma"])[ch]
+                f = tables.F(d.eq["phi"], d.eq["gamma"], d.cmu)[ch]
+                lam.append(first_order_lag(np.asarray(mas, float), dt, tau) + first_order_lag(np.asarray(f, float), dt, getattr(base, zname)))
+            yv = cat[Mcol] - np.concatenate(lam)
+            coef, *_ = np.linalg.lstsq(X, yv, rcond=None)
+            rss = float(np.sum((yv - X @ coef) ** 2))
+            if best is None or rss < best[0]:
+                best = (rss, tau, coef)
+        _, tau, coef = best
+        out[tname] = float(tau)
+        out.update({n: float(v) for n, v in zip(names, coef)})
+    # keep the effective inertias positive whatever the regression said
+    out["C_pdd"] = min(out["C_pdd"], 0.5 * base.I_Mx)
+    out["D_gdd"] = min(out["D_gdd"], 0.5 * min(base.I_My, base.I_Mz))
+    return out

@@ -1,0 +1,130 @@
+"""Free-motion fit and divergence check against the truth of synthetic campaigns.
+
+The truth is changed away from the paper's Table 1 (so that nothing passes by echoing
+it) and the fit is given the campaign's TRUE static tables: these tests check the
+output-error machinery (equation-error start, continuation over horizons, Jacobian,
+Cramer-Rao bound); the static tables' own uncertainty is the static database's business.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import ftbsysid
+from ftbsysid.datasets import CampaignSpec, load_truth, make_campaign
+from ftbsysid.fits.free import FreeFit, FreeFitError
+from ftbsysid.model.params import FREE_FIT_NAMES
+
+CHANGED_MODEL = {
+    "C_pd": -0.8e-3, "C_gd": -1.3e-3, "C_pdd": 0.6e-4, "D_pd": 0.8e-3, "D_gd": -3.2e-3,
+    "D_gdd": -0.9e-3, "tau_phi": 0.045, "tau_gamma": 0.03,
+}
+FREE_ONLY = {
+    "phi_sweep_deg": [], "gamma_sweep_deg": [], "grid_phi_deg": [], "grid_gamma_deg": [],
+    "phi_sweep_cmu": [], "gamma_sweep_cmu": [], "cmu_sweep": [], "cmu_sweep_phi_deg": [], "grid_cmu": [],
+    "step_cmu": [], "step_repeats": 0, "n_free": 4,
+}
+
+
+def _fit(folder, **kw):
+    truth = load_truth(folder)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        camp = ftbsysid.load_campaign(folder)
+    m = truth.spec.model
+    res = FreeFit(**kw).fit(camp, truth.tables(), blowing={"tau_l": m.tau_l, "tau_n": m.tau_n})
+    return res, truth
+
+
+@pytest.fixture(scope="module")
+def unstable(tmp_path_factory):
+    out = tmp_path_factory.mktemp("free_unstable")
+    make_campaign(out, seed=21, spec=CampaignSpec().updated({"model": CHANGED_MODEL, "plan": FREE_ONLY}))
+    return _fit(out)
+
+
+@pytest.fixture(scope="module")
+def stable(tmp_path_factory):
+    """D_gamma < 0 and a weak D_phi make the truth stable: model.md's A then has all
+    eigenvalues in the left half plane (about -0.5 1/s for the slowest with Table 1's
+    dynamic values); released runs drift back instead of running to a stop."""
+    out = tmp_path_factory.mktemp("free_stable")
+    spec = CampaignSpec().updated({
+        "model": CHANGED_MODEL, "plan": {**FREE_ONLY, "n_free": 3, "free_max_s": 2.5},
+        "aero": {"D_gamma": -0.10, "D_phi": -0.02, "D_kink": 0.0, "D_phi3": 0.0},
+    })
+    make_campaign(out, seed=22, spec=spec)
+    return _fit(out)
+
+
+def test_estimates_within_3_sigma(unstable):
+    res, truth = unstable
+    assert res.result.fit.converged
+    for n in FREE_FIT_NAMES:
+        e = res.result.parameters[n]
+        true = getattr(truth.spec.model, n)
+        assert e.value != pytest.approx(getattr(ftbsysid.ModelParams(), n), rel=1e-3)  # not the paper's
+        assert abs(e.value - true) < 3 * e.stderr, f"{n}: {e.value:.4g} vs {true:.4g} +- {e.stderr:.3g}"
+
+
+def test_residuals_at_noise_floor(unstable):
+    """The output-error residual of a correct model is the potentiometer noise:
+    0.02 deg = 3.5e-4 rad on phi, 2.5e-4 rad on gamma (two 2 kHz samples averaged)."""
+    res, _ = unstable
+    rms = res.result.fit.rms
+    assert rms["phi"] < 1.2 * 3.49e-4 and rms["gamma"] < 1.2 * 2.47e-4
+
+
+def test_json_schema(unstable):
+    res, _ = unstable
+    d = res.to_dict()
+    assert d["schema"] == "ftbsysid.fit/1" and d["kind"] == "free"
+    for n in FREE_FIT_NAMES:
+        p = d["parameters"][n]
+        assert {"value", "stderr", "unit", "stderr_white"} <= set(p)
+    assert d["correlation"]["names"] == list(res.names)
+    assert {"cost", "rms", "iterations", "converged", "warnings"} <= set(d["fit"])
+    assert {"package", "version", "inputs", "command"} <= set(d["provenance"])
+    assert len(d["provenance"]["inputs"][0]["sha256"]) == 64
+
+
+def test_divergence_predicted_on_unstable_truth(unstable):
+    """Truth with Table 2's static derivatives: eigenvalue about +2.4 1/s; every free run
+    reached its stop, and the fitted model's simulations must reach it within 20 %."""
+    res, truth = unstable
+    div = res.result.divergence
+    assert div["predicted"] is True
+    assert div["eigenvalue"]["re"] == pytest.approx(truth.derived["max_real_eigenvalue"], rel=0.1)
+    for r in div["per_run"]:
+        assert r["t_stop_measured"] is not None and r["agrees"], r
+
+
+def test_divergence_not_predicted_on_stable_truth(stable):
+    res, truth = stable
+    assert truth.derived["max_real_eigenvalue"] < 0
+    div = res.result.divergence
+    assert div["predicted"] is False
+    assert div["eigenvalue"]["re"] < 0
+    assert all(r["t_stop_measured"] is None and r["t_stop_predicted"] is None for r in div["per_run"])
+
+
+def test_fixed_parameter_stays_fixed(unstable, tmp_path):
+    """Any parameter can be fixed: D_gdd held at a value stays there exactly and is
+    reported as fixed (lmfit-style settings mapping)."""
+    res0, truth = unstable
+    folder = truth.folder
+    res, _ = _fit(folder, params={"D_gdd": {"value": -1.0e-3, "vary": False}}, divergence=False)
+    assert "D_gdd" not in res.names
+    assert res.params.D_gdd == -1.0e-3
+
+
+def test_refuses_non_free_runs(small_campaign):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        camp = ftbsysid.load_campaign(small_campaign)
+    truth = load_truth(small_campaign)
+    with pytest.raises(FreeFitError, match="not a free run"):
+        FreeFit().fit(camp.static, truth.tables())

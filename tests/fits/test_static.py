@@ -1,0 +1,208 @@
+"""Static database: truth-based checks on synthetic campaigns (fixed seeds)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from ftbsysid.fits._gp import fit_gp, modes_from_cov
+from ftbsysid.fits.result import Provenance
+
+DEG = math.pi / 180.0
+
+#: truth away from the paper's values
+AERO = {"D_gamma": 0.11, "C_phi": -0.04, "phi_E": 0.02, "gamma_E": -0.01, "relay_n": 0.018,
+        "slope_n": 0.8}
+#: a reduced test day: sweeps at a few blowing levels, a gamma sweep, C_mu sweeps, a grid
+PLAN = {
+    "phi_sweep_deg": [-30, -20, -10, -5, 0, 5, 10, 20, 30],
+    "gamma_sweep_deg": [-20, -10, -5, 0, 5, 10, 20],
+    "grid_phi_deg": [-20, 20],
+    "grid_gamma_deg": [-15, 15],
+    "phi_sweep_cmu": [0.0, 0.01, -0.01, 0.02, -0.02],
+    "gamma_sweep_cmu": [0.0],
+    "cmu_sweep": [-0.04, -0.02, -0.01, -0.005, 0.0, 0.005, 0.01, 0.02, 0.04],
+    "cmu_sweep_phi_deg": [-5.0, 0.0, 5.0],
+    "grid_cmu": [0.0],
+    "step_cmu": [],
+    "step_repeats": 0,
+    "n_free": 2,
+    "hold_s": 0.8,
+    "move_s": 0.4,
+}
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    import ftbsysid
+    from ftbsysid.datasets import CampaignSpec, load_truth, make_campaign
+    from ftbsysid.fits.static import build_static_database
+
+    out = tmp_path_factory.mktemp("static_campaign")
+    make_campaign(out, seed=5, spec=CampaignSpec().updated({"aero": AERO, "plan": PLAN}),
+                  truth_series=False)
+    camp = ftbsysid.load_campaign(out)
+    return camp, load_truth(out), build_static_database(camp)
+
+
+# ----------------------------------------------------------------------------- the GP
+
+
+def test_gp_calibrated_and_consistent():
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-1, 1, (40, 2))
+
+    def f(X):
+        return np.sin(2 * X[:, 0]) + 0.5 * X[:, 1] + 0.3 * X[:, 0] * X[:, 1]
+
+    se = np.full(40, 0.01)
+    y = f(X) + rng.normal(0, 0.01, 40)
+    gp = fit_gp(X, y, se**2)
+    Xs = rng.uniform(-1, 1, (400, 2))
+    mu, var = gp.predict(Xs)
+    z = (mu - f(Xs)) / np.sqrt(var)
+    assert np.mean(np.abs(z) < 2) > 0.9
+    mu5, cov = gp.predict(Xs[:5], full_cov=True)
+    np.testing.assert_allclose(np.diag(cov), var[:5], rtol=1e-8, atol=1e-14)
+    np.testing.assert_allclose(gp.weights(Xs[:5]) @ y, mu5, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(gp.joint_cov(Xs[:5], Xs[:5]), cov, rtol=1e-8, atol=1e-14)
+    # the explicit linear mean is reproduced exactly by the weights
+    np.testing.assert_allclose(gp.weights(Xs[:5]) @ (2 + 3 * X[:, 0] - X[:, 1]),
+                               2 + 3 * Xs[:5, 0] - Xs[:5, 1], atol=1e-8)
+    V, lam = modes_from_cov(cov, 1.0, 5)
+    np.testing.assert_allclose(V @ V.T, cov, atol=1e-10 * np.max(cov) + 1e-16)
+
+
+# ----------------------------------------------------------------------------- tables
+
+
+def test_tables_match_truth_within_sigma(built):
+    _, truth, db = built
+    t = db.tables
+    k0 = int(np.flatnonzero(t.cmu == 0.0)[0])
+    P, G = np.meshgrid(t.phi, t.gamma, indexing="ij")
+    inside = db.covers(P, G, 0.0)
+    assert inside.sum() > 50
+    for q, ch in enumerate(("M_phi", "M_gamma")):
+        true = truth.spec.aero.gamma_moment(P, G, 0.0)[q]
+        z = (getattr(t, ch)[:, :, k0] - true) / db.node_std[ch][:, :, k0]
+        assert np.mean(np.abs(z[inside]) < 3) > 0.9, ch
+        assert np.mean(np.abs(z[inside]) < 2) > 0.75, ch      # ~95 % expected (correlated)
+        assert np.mean(np.abs(z) < 2) > 0.75, ch
+    # the table is what the simulator reads: M_AS at cmu = 0
+    m1, _ = t.M_AS(truth.spec.aero.phi_E, truth.spec.aero.gamma_E)
+    assert abs(float(m1)) < 5 * float(np.max(db.node_std["M_phi"][:, :, k0]))
+
+
+def test_modes_reproduce_node_variance(built):
+    _, _, db = built
+    k0 = int(np.flatnonzero(db.tables.cmu == 0.0)[0])
+    mv = db.mode_variance()
+    P, G = np.meshgrid(db.tables.phi, db.tables.gamma, indexing="ij")
+    inside = db.covers(P, G, 0.0)
+    for ch in ("M_phi", "M_gamma"):
+        v = db.node_std[ch] ** 2
+        r = mv[ch][:, :, k0] / v[:, :, k0]
+        assert np.all(r <= 1.0 + 1e-6)                 # modes never add variance
+        assert 0.8 < mv[ch][:, :, k0].sum() / v[:, :, k0].sum()   # truncated at 20 modes
+        assert np.median(r[inside]) > 0.7
+        assert 0.8 < mv[ch].sum() / v.sum() <= 1.0 + 1e-6
+    n0 = sum(1 for m in db.modes if m.level == 0.0)
+    assert n0 <= 40
+    # perturbed / sampled tables: Monte Carlo variance matches
+    rng = np.random.default_rng(3)
+    S = np.array([s.M_gamma[:, :, k0] for s in db.sample_tables(400, rng)])
+    ratio = S.var(0).sum() / mv["M_gamma"][:, :, k0].sum()
+    assert 0.8 < ratio < 1.2
+    z = np.zeros(db.n_modes)
+    np.testing.assert_array_equal(db.perturbed(z).M_phi, db.tables.M_phi)
+
+
+def test_equilibrium_and_derivatives(built):
+    _, truth, db = built
+    eq = db.equilibrium
+    te = truth.derived["equilibrium"]
+    assert abs(eq["phi"] - te["phi"]) < 3 * eq["sigma_phi"]
+    assert abs(eq["gamma"] - te["gamma"]) < 3 * eq["sigma_gamma"]
+    lin = truth.derived["linear"]
+    for src in ("regression", "gp"):
+        for n in ("C_phi", "C_gamma", "D_phi", "D_gamma"):
+            d = db.derivatives[src][n]
+            assert abs(d["value"] - lin[n]) < 3 * d["sigma"] + 1e-4, (src, n, d, lin[n])
+
+
+def test_blowing_gains(built):
+    _, truth, db = built
+    lin = truth.derived["linear"]
+    for name in ("C_B", "D_B"):
+        assert abs(db.blowing[name] - lin[name]) < 3 * db.blowing[f"{name}_sigma"], (name, db.blowing)
+    for ch, name in (("M_phi", "C_B"), ("M_gamma", "D_B")):
+        b = db.blowing[ch]
+        assert abs(b["N_table"] - lin[name]) < 3 * b["N_table_sigma"] + 0.02 * abs(lin[name])
+
+
+def test_coverage(built):
+    camp, _, db = built
+    assert bool(db.covers(0.0, 0.0, 0.0))
+    assert not bool(db.covers(-25 * DEG, 18 * DEG, 0.0))   # between grid corner and sweeps
+    assert not bool(db.covers(60 * DEG, 0.0, 0.0))
+    # a phi sweep at gamma = 0 covers a band about gamma = 0 only
+    assert bool(db.covers(10 * DEG, 0.0, 0.01))
+    assert not bool(db.covers(10 * DEG, 8 * DEG, 0.01))
+    rep = db.coverage_report(camp.free)
+    assert len(rep) == len(camp.free)
+    for r in rep:
+        assert 0.0 <= r["fraction_outside"] <= 1.0
+        assert r["max_excursion_deg"] >= 0.0
+
+
+def test_result_and_round_trip(built, tmp_path):
+    from ftbsysid.fits.static import load_static_database
+
+    camp, _, db = built
+    res = db.to_result(Provenance(command="test"), runs=camp.free)
+    doc = json.loads(res.to_json())
+    assert doc["kind"] == "static"
+    assert set(doc["parameters"]) >= {"C_phi", "C_gamma", "D_phi", "D_gamma", "C_B", "D_B",
+                                      "C_mu0", "phi_E", "gamma_E"}
+    assert doc["parameters"]["C_mu0"]["fixed"] is True
+    assert set(doc["fit"]["rms"]) == {"M_phi", "M_gamma"}
+    assert "report" not in doc and "static database" in db.report()
+    p = db.save_hdf5(tmp_path / "static.h5")
+    db2 = load_static_database(p)
+    np.testing.assert_array_equal(db2.tables.M_gamma, db.tables.M_gamma)
+    np.testing.assert_array_equal(db2.node_std["M_phi"], db.node_std["M_phi"])
+    assert db2.n_modes == db.n_modes
+    z = np.random.default_rng(1).standard_normal(db.n_modes)
+    np.testing.assert_allclose(db2.perturbed(z).M_phi, db.perturbed(z).M_phi)
+    assert db2.equilibrium["phi"] == db.equilibrium["phi"]
+    assert db2.blowing["D_B"] == db.blowing["D_B"]
+    assert len(db2.holds) == len(db.holds)
+    assert bool(db2.covers(0.0, 0.0)) and not bool(db2.covers(60 * DEG, 0.0))
+    assert db2.to_result().to_json()
+
+
+def test_sparse_grid_gives_larger_sigma_off_axis(tmp_path):
+    import ftbsysid
+    from ftbsysid.datasets import CampaignSpec, make_campaign
+    from ftbsysid.fits.static import build_static_database
+
+    plan = {"phi_sweep_deg": [-30, -20, -10, 0, 10, 20, 30], "gamma_sweep_deg": [-20, -10, 0, 10, 20],
+            "grid_phi_deg": [-25, 25], "grid_gamma_deg": [-18, 18], "phi_sweep_cmu": [0.0],
+            "gamma_sweep_cmu": [0.0], "cmu_sweep": [], "cmu_sweep_phi_deg": [], "grid_cmu": [0.0],
+            "step_cmu": [], "step_repeats": 0, "n_free": 0, "hold_s": 0.6, "move_s": 0.3}
+    make_campaign(tmp_path, seed=2, spec=CampaignSpec().updated({"aero": AERO, "plan": plan}),
+                  truth_series=False)
+    db = build_static_database(ftbsysid.load_campaign(tmp_path))
+    t = db.tables
+    ip = lambda a: int(np.argmin(np.abs(t.phi - a * DEG)))  # noqa: E731
+    ig = lambda a: int(np.argmin(np.abs(t.gamma - a * DEG)))  # noqa: E731
+    for ch in ("M_phi", "M_gamma"):
+        s = db.node_std[ch][:, :, 0]
+        on = max(s[ip(15), ig(0)], s[ip(0), ig(10)])
+        off = s[ip(12.5), ig(10)]
+        assert off > 1.5 * on, (ch, on, off)
+    assert not bool(db.covers(0.0, 25 * DEG))
