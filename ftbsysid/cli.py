@@ -201,7 +201,8 @@ def fit_free(
     campaign: Optional[Path] = typer.Argument(None, help="Campaign folder (default: the current folder)."),
     static_db: Optional[Path] = typer.Option(None, "--static", help="Static database (HDF5) from 'ftbsysid static -o'."),
     blowing: Optional[Path] = typer.Option(None, "--blowing", help="Fit JSON with tau_l, tau_n (default: fit the campaign's step runs)."),
-    refine_static: bool = typer.Option(False, "--refine-static", help="Refine the static tables jointly (prior from the holds)."),
+    refine_static: bool = typer.Option(True, "--refine-static/--no-refine-static",
+                                       help="Refine the static table jointly (prior from the holds)."),
     bootstrap: int = typer.Option(0, "--bootstrap", help="Bootstrap resamples over runs (0: none)."),
     outputs: str = typer.Option("phi,gamma", "--outputs", help="Fitted outputs: phi,gamma[,gamma_dd,M_phi,M_gamma]."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the result as JSON."),
@@ -252,31 +253,58 @@ def datasets_make(
     _run(go)
 
 
+def _pipeline(campaign_dir: Path, out_html: Path, json_out: Optional[Path], quiet: bool, title: str) -> int:
+    """Identify a campaign and write the HTML report: the work of ``report`` and ``demo``."""
+    from ftbsysid.fits.pipeline import identify
+    from ftbsysid.fits.result import write_json
+    from ftbsysid.reports.html import write_report
+
+    camp = _campaign(campaign_dir)
+    with _progress(quiet, "identifying") as tick:
+        ident = identify(camp, progress=lambda what: tick(0, 0, what))
+    if not quiet:
+        for part in (ident.static, ident.step, ident.free):
+            if part is not None:
+                typer.echo(_one_line_block(part.report()) + "\n")
+    if json_out is not None:
+        write_json(json_out, ident.to_dict())
+    write_report(out_html, ident, camp, title=title)
+    typer.echo(f"report: {out_html}")
+    return EXIT_OK if ident.free is None or ident.free.result.fit.converged else EXIT_FAILED
+
+
+@app.command()
+def report(
+    campaign: Optional[Path] = typer.Argument(None, help="Campaign folder (default: the current folder)."),
+    out: Path = typer.Option(Path("report.html"), "-o", "--out", help="HTML report to write."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Also write every result as one JSON document."),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """The whole pipeline (static, fit-step, fit-free, divergence) and a self-contained HTML report."""
+    raise typer.Exit(_run(lambda: _pipeline(campaign or Path.cwd(), out, json_out, quiet,
+                                            (campaign or Path.cwd()).name)))
+
+
 @app.command()
 def demo(
-    outdir: Path = typer.Option(Path("ftbsysid-demo"), "--outdir", help="Folder for the demo campaign."),
+    outdir: Path = typer.Option(Path("ftbsysid-demo"), "--outdir", help="Folder for the demo campaign and its report."),
     seed: int = typer.Option(1, "--seed"),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
-    """Make the built-in synthetic campaign and inspect it."""
+    """Make the built-in synthetic campaign, identify it, and write the HTML report."""
 
-    def go() -> None:
+    def go() -> int:
         from ftbsysid.datasets import make_campaign
-        from ftbsysid.ingest import format_inspect_doc, inspect_path
 
         campaign = outdir / "campaign"
         if not (campaign / "truth.json").exists():
             with _progress(quiet, "simulating the demo campaign") as tick:
                 make_campaign(campaign, seed=seed, progress=tick)
-        doc = inspect_path(campaign)
-        text = format_inspect_doc(doc)
-        from ftbsysid._util import atomic_write_text
+            if not quiet:
+                typer.echo(f"campaign: {campaign}")
+        return _pipeline(campaign, outdir / "report.html", outdir / "results.json", quiet, "demo campaign")
 
-        atomic_write_text(outdir / "inspect.txt", text + "\n")
-        typer.echo(text)
-        typer.echo(f"\ncampaign: {campaign}\ninspection: {outdir / 'inspect.txt'}")
-
-    _run(go)
+    raise typer.Exit(_run(go))
 
 
 class _progress:

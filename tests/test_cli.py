@@ -80,3 +80,34 @@ def test_datasets_make_refuses_to_overwrite(small_campaign):
     r = runner.invoke(app, ["datasets", "make", str(small_campaign)])
     assert r.exit_code == EXIT_BAD_INPUT
     assert "already holds a campaign" in r.output
+
+
+def test_fit_commands_end_to_end(small_campaign, tmp_path):
+    """static -> fit-step -> fit-free on a small campaign; JSON documents of the schema."""
+    st = tmp_path / "static.h5"
+    r = runner.invoke(app, ["static", str(small_campaign), "-o", str(st), "--json", str(tmp_path / "s.json"), "-q"])
+    assert r.exit_code == 0, r.output
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["kind"] == "static" and {"C_phi", "D_gamma", "C_B", "D_B"} <= set(s["parameters"])
+    r = runner.invoke(app, ["fit-step", str(small_campaign), "--json", str(tmp_path / "step.json"), "-q"])
+    assert r.exit_code == 0, r.output
+    step = json.loads((tmp_path / "step.json").read_text())
+    assert step["parameters"]["tau_l"]["unit"] == "s"
+    r = runner.invoke(app, ["fit-free", str(small_campaign), "--static", str(st), "--blowing",
+                            str(tmp_path / "step.json"), "--json", str(tmp_path / "free.json"), "-q"])
+    assert r.exit_code in (0, 1), r.output
+    free = json.loads((tmp_path / "free.json").read_text())
+    assert free["kind"] == "free" and "predicted" in free["divergence"]
+    assert free["parameters"]["tau_l"]["fixed"] is True
+    assert free["parameters"]["tau_l"]["value"] == step["parameters"]["tau_l"]["value"]
+
+
+def test_fit_step_without_step_runs(tmp_path, small_campaign):
+    camp = tmp_path / "nostep"
+    camp.mkdir()
+    doc = json.loads(runner.invoke(app, ["inspect", str(small_campaign), "--json"]).output)
+    for run in doc["runs"]:
+        if run["kind"] == "free":
+            shutil.copy(run["path"], camp)
+    r = runner.invoke(app, ["fit-step", str(camp)])
+    assert r.exit_code == EXIT_BAD_INPUT and "no step runs" in r.output

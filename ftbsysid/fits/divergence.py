@@ -107,6 +107,15 @@ def divergence_check(
             warnings.append(f"no equilibrium found on the static table ({e}); linearised at phi = gamma = 0")
     phi_E, gamma_E = equilibrium
     C_phi, C_gamma, D_phi, D_gamma = static_derivatives(tables, phi_E, gamma_E, 0.0)
+    if not all(math.isfinite(v) for v in (C_phi, C_gamma, D_phi, D_gamma)):
+        return {
+            "predicted": None, "significant": None, "consistent_with_measurement": None,
+            "eigenvalue": None, "eigenvalues": [], "equilibrium": {"phi": phi_E, "gamma": gamma_E},
+            "static_derivatives": None, "per_run": [],
+            "summary": "cannot tell: the static tables do not give all four slopes at the equilibrium "
+                       "(a sweep in phi and one in gamma are needed)",
+            "warnings": warnings,
+        }
     lin = LinearBlowing(C_phi=C_phi, C_gamma=C_gamma, D_phi=D_phi, D_gamma=D_gamma)
 
     def lam(p: ModelParams, lb: LinearBlowing) -> complex:

@@ -329,15 +329,15 @@ class _Problem:
                     icp[k] += sgn * steps[j]
                     ys.append(self.simulate_run(r, th, pk, self.x0_run(r, icp, z)))
                 S[a:b, :, j] = (ys[0] - ys[1]) / (2 * steps[j]) if central else (ys[0] - base[a:b]) / steps[j]
-        # table modes: perturbed packed coefficients
+        # table modes: perturbed packed coefficients; the outputs are close to linear in
+        # the table, so one-sided differences suffice and halve the cost of many modes
+        if self.n_z and base is None:
+            base = self.simulate(th[None, :], pk, x0s)[0]
         for k in range(self.n_z):
             j = self.n_g + _NX * self.n_runs + k
-            ys = []
-            for sgn in signs:
-                zp = z.copy()
-                zp[k] += sgn * steps[j]
-                ys.append(self.simulate(th[None, :], self.packed(zp), self.x0s(ic, zp))[0])
-            S[:, :, j] = (ys[0] - ys[1]) / (2 * steps[j]) if central else (ys[0] - base) / steps[j]
+            zp = z.copy()
+            zp[k] += steps[j]
+            S[:, :, j] = (self.simulate(th[None, :], self.packed(zp), self.x0s(ic, zp))[0] - base) / steps[j]
         return S
 
     def mode_sensitivities(self, x: np.ndarray, k_modes: Sequence[int], step: float = 1.0) -> np.ndarray:
@@ -401,6 +401,8 @@ class FreeFitResult:
         run_id -> (phi0, gamma0, phi_d0, gamma_d0) [rad, rad/s].
     z : ndarray
         Fitted table-mode coefficients (empty unless ``refine_static``).
+    tables : StaticTables
+        The static tables the fit ended with (refined by z): simulate with these.
     """
 
     result: FitResult
@@ -410,6 +412,7 @@ class FreeFitResult:
     cov_parts: Mapping[str, np.ndarray]
     initial_conditions: Mapping[str, tuple[float, float, float, float]]
     z: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    tables: StaticTables | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return self.result.to_dict()
@@ -474,12 +477,13 @@ class FreeFit:
         Fitted outputs: ``phi`` and ``gamma`` (default), optionally also ``gamma_dd``,
         ``M_phi``, ``M_gamma``, each weighted by its noise measured before release.
     refine_static : bool
-        Fit the table modes jointly with the dynamic parameters, each with its N(0, 1)
-        prior from the holds. The free runs then correct the table where they see it.
-        Off by default: with the modes truncated to the leading ones the joint fit can
-        move the damping derivatives to absorb table error outside the modes' span, and
-        its bound does not show it (measured: errors of 10 to 20 sigma on the roll
-        derivatives of the demo campaign); the default propagation is conservative.
+        Fit the static table jointly with the dynamic parameters (default): the
+        no-blowing table's posterior from the static holds, decomposed into modes over
+        the nodes the free runs visit (``StaticDatabase.region_modes``), enters with its
+        N(0, 1) prior, so the free runs correct the table where they see it and the
+        bound carries what they cannot tell apart. With ``False`` the table is held and
+        its uncertainty only propagated to first order, which for divergent motion is
+        far outside its linear range (sigmas of hundreds of percent, estimates off).
     n_refine : int, optional
         How many modes to refine (the leading ones; default all that act on the runs).
     propagate_tables : bool
@@ -503,7 +507,7 @@ class FreeFit:
     """
 
     def __init__(self, params: Any = None, *, outputs: Sequence[str] = ("phi", "gamma"),
-                 refine_static: bool = False, n_refine: int | None = None, propagate_tables: bool = True,
+                 refine_static: bool = True, n_refine: int | None = None, propagate_tables: bool = True,
                  bootstrap: int = 0, seed: int = 0, max_nfev: int = 100, effects: Any = None,
                  start: str = "equation_error", horizons: Sequence[float] = (0.5, 1.0),
                  divergence: bool = True):
@@ -548,7 +552,13 @@ class FreeFit:
             raise FreeFitError("no free runs to fit")
         tables = static.tables if hasattr(static, "tables") else static
         data = prepare_free_runs(runs, self.outputs)
-        modes = _relevant_modes(getattr(static, "modes", ()) or (), data)
+        no_blowing = all(np.all(np.abs(d.cmu) < 1e-6) for d in data)
+        if self.refine_static and no_blowing and hasattr(static, "region_modes"):
+            # modes over the nodes these runs visit: complete where it matters
+            modes = static.region_modes(np.concatenate([d.eq.get("phi", d.y[:, 0]) for d in data]),
+                                        np.concatenate([d.eq.get("gamma", d.y[:, 1]) for d in data]))
+        else:
+            modes = _relevant_modes(getattr(static, "modes", ()) or (), data)
         base = base or base_params_from_run(runs[0], **blowing_lags(blowing))
         P = default_parameters(base)
         start = equation_error_start(data, tables, base) if self.start == "equation_error" else None
@@ -688,6 +698,12 @@ class FreeFit:
                         n_data=int(resid.size), n_runs=len(data)),
             extra=extra, provenance=prov,
         )
+        # the table the fit ended with: the static one moved by the refined modes
+        fit_tables = tables
+        if n_z:
+            dphi = sum(z[k] * prob.modes[k].M_phi for k in range(n_z))
+            dgam = sum(z[k] * prob.modes[k].M_gamma for k in range(n_z))
+            fit_tables = StaticTables(tables.phi, tables.gamma, tables.cmu, tables.M_phi + dphi, tables.M_gamma + dgam)
         if self.divergence:
             from ftbsysid.fits.divergence import divergence_check
 
@@ -700,8 +716,26 @@ class FreeFit:
                 for i, k in enumerate(k_prop):
                     gr = prob.modes[k].gradient(eq[0], eq[1])
                     dirs.append((A_glob[:, i], [gr[0, 0], gr[0, 1], gr[1, 0], gr[1, 1]]))
+            use_cov = cov_crb if dirs else cov
+            if n_z:
+                # the refined table has its own equilibrium; the eigenvalue's sigma comes
+                # from the joint covariance of (theta, z): each z moves the slopes there
+                from ftbsysid.model.linearise import find_equilibrium
+
+                try:
+                    eq = find_equilibrium(fit_tables)
+                except ValueError:
+                    eq = None
+                if eq is not None:
+                    idx = np.concatenate([g, np.arange(prob.n_x - n_z, prob.n_x)])
+                    Cj = crb.cov[np.ix_(idx, idx)]
+                    w_, V_ = np.linalg.eigh(0.5 * (Cj + Cj.T))
+                    Lj = V_ * np.sqrt(np.clip(w_, 0.0, None))
+                    grads = np.array([prob.modes[k].gradient(eq[0], eq[1]).reshape(4) for k in range(n_z)])
+                    dirs = [(Lj[: len(names), i], grads.T @ Lj[len(names):, i]) for i in range(Lj.shape[1])]
+                    use_cov = np.zeros_like(cov_crb)
             div = divergence_check(
-                fitted, tables, cov=cov_crb if dirs else cov, names=names, static_sigma=ssig, runs=data,
+                fitted, fit_tables, cov=use_cov, names=names, static_sigma=ssig, runs=data,
                 initial_conditions={d.run_id: ic[r] for r, d in enumerate(data)},
                 equilibrium=eq, table_directions=dirs,
             )
@@ -710,7 +744,7 @@ class FreeFit:
             result=res, params=fitted, names=names, cov=cov,
             cov_parts={"crb": cov_crb, "white": cov_white, "tables": cov_tab},
             initial_conditions={d.run_id: tuple(float(v) for v in ic[r]) for r, d in enumerate(data)},
-            z=z,
+            z=z, tables=fit_tables,
         )
         return self.result_
 

@@ -310,8 +310,51 @@ class StaticDatabase:
     warnings: tuple[str, ...] = ()
     C_mu0: float = 0.01
     amplitude: float = 0.01
+    gp0: Mapping[str, Any] = field(default_factory=dict)
+    gp0_dims: tuple[int, ...] = (0, 1)
 
     # -- perturbation ------------------------------------------------------------------
+    def region_modes(self, phi: Any, gamma: Any, *, margin: int = 2, frac: float = 0.999,
+                     max_modes: int = 30) -> tuple[TableMode, ...]:
+        """Modes of the no-blowing table restricted to the region a set of runs visits.
+
+        The global modes are truncated over the whole grid; a free fit only sees the
+        nodes around the attitudes its runs pass through (plus ``margin`` nodes each
+        side, which the interpolation's slopes reach). The no-blowing GP's posterior
+        covariance over those nodes is decomposed afresh, keeping modes up to ``frac``
+        of its (correlation) trace, at most ``max_modes`` per channel. The modes change
+        the cmu = 0 slice only: use them for runs without blowing.
+
+        Parameters
+        ----------
+        phi, gamma : array_like
+            Attitudes visited [rad].
+        """
+        if not self.gp0:
+            return tuple(m for m in self.modes if m.level == 0.0)
+        tb = self.tables
+        phi = np.asarray(phi, float)
+        gamma = np.asarray(gamma, float)
+
+        def span(ax: np.ndarray, x: np.ndarray) -> np.ndarray:
+            i0 = max(int(np.searchsorted(ax, x.min())) - 1 - margin, 0)
+            i1 = min(int(np.searchsorted(ax, x.max())) + margin, ax.size - 1)
+            return np.arange(i0, i1 + 1)
+
+        ip, ig = span(tb.phi, phi), span(tb.gamma, gamma)
+        PP, GG = np.meshgrid(tb.phi[ip], tb.gamma[ig], indexing="ij")
+        X = np.column_stack([PP.ravel(), GG.ravel()])[:, list(self.gp0_dims)]
+        k0 = int(np.flatnonzero(tb.cmu == 0.0)[0])
+        out = []
+        for c in CHANNELS:
+            _, S = self.gp0[c].predict(X, full_cov=True)
+            U, lam = modes_from_cov(S, frac, max_modes)
+            for j in range(U.shape[1]):
+                d = np.zeros(tb.M_phi.shape)
+                d[np.ix_(ip, ig, [k0])] = U[:, j].reshape(ip.size, ig.size, 1)
+                out.append(TableMode(c, 0.0, d, float(lam[j])))
+        return tuple(out)
+
     @cached_property
     def _stacks(self) -> tuple[np.ndarray, np.ndarray]:
         shape = self.tables.M_phi.shape
@@ -531,6 +574,15 @@ class StaticDatabase:
                 m.create_dataset("channel", data=ch)
                 m.create_dataset("level", data=np.array([x.level for x in self.modes], float))
                 m.create_dataset("variance", data=np.array([x.variance for x in self.modes], float))
+                g = f.create_group("gp0")
+                g.attrs["dims"] = np.array(self.gp0_dims, int)
+                for c, gp in self.gp0.items():
+                    gc = g.create_group(c)
+                    for k in ("X", "y", "noise", "center", "span"):
+                        gc.create_dataset(k, data=np.asarray(getattr(gp, k), float))
+                    gc.attrs["ls"] = np.asarray(gp.hyper.ls, float)
+                    gc.attrs["s2"] = float(gp.hyper.s2)
+                    gc.attrs["nugget"] = float(gp.hyper.nugget)
                 s = f.create_group("node_std")
                 for c in CHANNELS:
                     s.create_dataset(c, data=self.node_std[c])
@@ -579,6 +631,17 @@ def load_static_database(path: str | os.PathLike[str]) -> StaticDatabase:
         modes = tuple(TableMode(CHANNELS[int(c)], float(l), S[k], float(v))
                       for k, (c, l, v) in enumerate(zip(ch, lev, var)))
         node_std = {c: f["node_std"][c][()] for c in CHANNELS}
+        gp0: dict[str, GP] = {}
+        dims: tuple[int, ...] = (0, 1)
+        if "gp0" in f:
+            dims = tuple(int(v) for v in f["gp0"].attrs["dims"])
+            for c in f["gp0"]:
+                gc = f["gp0"][c]
+                hyp = Hyper(tuple(float(v) for v in gc.attrs["ls"]), float(gc.attrs["s2"]),
+                            float(gc.attrs["nugget"]))
+                X = gc["X"][()]
+                gp0[c] = GP(X.reshape(X.shape[0], len(dims)), gc["y"][()], gc["noise"][()], hyp,
+                            gc["center"][()], gc["span"][()])
         cols = json.loads(f["holds"].attrs["columns"])
         data = {}
         for c in cols:
@@ -596,7 +659,7 @@ def load_static_database(path: str | os.PathLike[str]) -> StaticDatabase:
                           blowing=_nan_none(summ["blowing"]),
                           hyperparameters=summ["hyperparameters"],
                           warnings=tuple(summ["warnings"]), C_mu0=float(summ["C_mu0"]),
-                          amplitude=float(summ["amplitude"]))
+                          amplitude=float(summ["amplitude"]), gp0=gp0, gp0_dims=dims)
 
 
 # --------------------------------------------------------------------------- the build
@@ -822,7 +885,8 @@ def build_static_database(
     db = StaticDatabase(tables=tables, modes=tuple(modes), node_std=node_std, holds=df,
                         levels=tuple(linfo), equilibrium=eq, derivatives=deriv, blowing=blow,
                         hyperparameters=hyper_out, warnings=tuple(warn), C_mu0=C_mu0,
-                        amplitude=amplitude)
+                        amplitude=amplitude, gp0={c: zero.gps[c] for c in CHANNELS},
+                        gp0_dims=tuple(zero.dims))
     if np.isfinite(eq["phi"]):
         cov_ok = bool(db.covers(eq["phi"], eq["gamma"], 0.0))
         db.equilibrium["covered"] = cov_ok  # type: ignore[index]
