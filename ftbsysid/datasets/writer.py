@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 import h5py
 import numpy as np
+
+from ftbsysid._util import atomic_path
 
 
 @dataclass
@@ -43,26 +43,18 @@ def write_run(path: str | Path, run: RunFile) -> Path:
     An existing file at ``path`` is replaced only once the new one is complete.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            _set_attrs(f, run.root)
-            _set_attrs(f.create_group("conditions"), run.conditions)
-            _set_attrs(f.create_group("rig"), run.rig)
-            for gname, (gattrs, dsets) in run.groups.items():
-                g = f.create_group(gname)
-                _set_attrs(g, gattrs)
-                for dname, value in dsets.items():
-                    arr, dattrs = value if isinstance(value, tuple) else (value, {})
-                    if arr.dtype.kind in "OU":
-                        ds = g.create_dataset(dname, data=np.asarray(arr, dtype=object), dtype=h5py.string_dtype())
-                    else:
-                        ds = g.create_dataset(dname, data=arr)
-                    _set_attrs(ds, dattrs)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        _set_attrs(f, run.root)
+        _set_attrs(f.create_group("conditions"), run.conditions)
+        _set_attrs(f.create_group("rig"), run.rig)
+        for gname, (gattrs, dsets) in run.groups.items():
+            g = f.create_group(gname)
+            _set_attrs(g, gattrs)
+            for dname, value in dsets.items():
+                arr, dattrs = value if isinstance(value, tuple) else (value, {})
+                if arr.dtype.kind in "OU":
+                    ds = g.create_dataset(dname, data=np.asarray(arr, dtype=object), dtype=h5py.string_dtype())
+                else:
+                    ds = g.create_dataset(dname, data=arr)
+                _set_attrs(ds, dattrs)
     return path

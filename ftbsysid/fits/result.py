@@ -40,38 +40,10 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from ftbsysid._util import jsonable, json_float as _f
 from ftbsysid.model.params import PAPER_TABLE1, PAPER_TABLE2, UNITS
 
 SCHEMA = "ftbsysid.fit/1"
-
-
-def _f(x: Any) -> Any:
-    """JSON-safe float (NaN and Inf become null)."""
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def jsonable(v: Any) -> Any:
-    """Convert numpy scalars/arrays and nested containers to JSON-safe values."""
-    if isinstance(v, Mapping):
-        return {str(k): jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return jsonable(v.tolist())
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    if isinstance(v, (int, np.integer)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        return _f(v)
-    if isinstance(v, complex):
-        return {"re": _f(v.real), "im": _f(v.imag)}
-    if hasattr(v, "to_dict"):
-        return jsonable(v.to_dict())
-    return v
 
 
 @dataclass(frozen=True)

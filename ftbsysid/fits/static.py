@@ -52,7 +52,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -61,6 +60,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from ftbsysid._util import atomic_path
 from ftbsysid.fits._gp import GP, Hyper, fit_gp, modes_from_cov
 from ftbsysid.fits.result import Estimate, FitInfo, FitResult, Provenance, jsonable
 from ftbsysid.model.linearise import NoEquilibriumError, describing_function, find_equilibrium
@@ -559,51 +559,43 @@ class StaticDatabase:
         import h5py
 
         p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-        os.close(fd)
-        try:
-            with h5py.File(tmp, "w") as f:
-                f.attrs["format"] = "ftbsysid.static/1"
-                t = f.create_group("tables")
-                for k in ("phi", "gamma", "cmu", "M_phi", "M_gamma"):
-                    t.create_dataset(k, data=getattr(self.tables, k))
-                ch, S = self._stacks
-                m = f.create_group("modes")
-                m.create_dataset("delta", data=S, compression="gzip")
-                m.create_dataset("channel", data=ch)
-                m.create_dataset("level", data=np.array([x.level for x in self.modes], float))
-                m.create_dataset("variance", data=np.array([x.variance for x in self.modes], float))
-                g = f.create_group("gp0")
-                g.attrs["dims"] = np.array(self.gp0_dims, int)
-                for c, gp in self.gp0.items():
-                    gc = g.create_group(c)
-                    for k in ("X", "y", "noise", "center", "span"):
-                        gc.create_dataset(k, data=np.asarray(getattr(gp, k), float))
-                    gc.attrs["ls"] = np.asarray(gp.hyper.ls, float)
-                    gc.attrs["s2"] = float(gp.hyper.s2)
-                    gc.attrs["nugget"] = float(gp.hyper.nugget)
-                s = f.create_group("node_std")
-                for c in CHANNELS:
-                    s.create_dataset(c, data=self.node_std[c])
-                h = f.create_group("holds")
-                for c in self.holds.columns:
-                    v = self.holds[c].to_numpy()
-                    if v.dtype == object:
-                        h.create_dataset(c, data=np.array([str(x) for x in v], dtype="S"))
-                    else:
-                        h.create_dataset(c, data=v)
-                h.attrs["columns"] = json.dumps(list(self.holds.columns))
-                f.attrs["summary"] = json.dumps(jsonable({
-                    "levels": list(self.levels), "equilibrium": dict(self.equilibrium),
-                    "derivatives": dict(self.derivatives), "blowing": dict(self.blowing),
-                    "hyperparameters": dict(self.hyperparameters),
-                    "warnings": list(self.warnings), "C_mu0": self.C_mu0,
-                    "amplitude": self.amplitude}), allow_nan=False)
-            os.replace(tmp, p)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_path(p) as tmp, h5py.File(tmp, "w") as f:
+            f.attrs["format"] = "ftbsysid.static/1"
+            t = f.create_group("tables")
+            for k in ("phi", "gamma", "cmu", "M_phi", "M_gamma"):
+                t.create_dataset(k, data=getattr(self.tables, k))
+            ch, S = self._stacks
+            m = f.create_group("modes")
+            m.create_dataset("delta", data=S, compression="gzip")
+            m.create_dataset("channel", data=ch)
+            m.create_dataset("level", data=np.array([x.level for x in self.modes], float))
+            m.create_dataset("variance", data=np.array([x.variance for x in self.modes], float))
+            g = f.create_group("gp0")
+            g.attrs["dims"] = np.array(self.gp0_dims, int)
+            for c, gp in self.gp0.items():
+                gc = g.create_group(c)
+                for k in ("X", "y", "noise", "center", "span"):
+                    gc.create_dataset(k, data=np.asarray(getattr(gp, k), float))
+                gc.attrs["ls"] = np.asarray(gp.hyper.ls, float)
+                gc.attrs["s2"] = float(gp.hyper.s2)
+                gc.attrs["nugget"] = float(gp.hyper.nugget)
+            s = f.create_group("node_std")
+            for c in CHANNELS:
+                s.create_dataset(c, data=self.node_std[c])
+            h = f.create_group("holds")
+            for c in self.holds.columns:
+                v = self.holds[c].to_numpy()
+                if v.dtype == object:
+                    h.create_dataset(c, data=np.array([str(x) for x in v], dtype="S"))
+                else:
+                    h.create_dataset(c, data=v)
+            h.attrs["columns"] = json.dumps(list(self.holds.columns))
+            f.attrs["summary"] = json.dumps(jsonable({
+                "levels": list(self.levels), "equilibrium": dict(self.equilibrium),
+                "derivatives": dict(self.derivatives), "blowing": dict(self.blowing),
+                "hyperparameters": dict(self.hyperparameters),
+                "warnings": list(self.warnings), "C_mu0": self.C_mu0,
+                "amplitude": self.amplitude}), allow_nan=False)
         return p
 
 

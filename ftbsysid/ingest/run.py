@@ -42,6 +42,8 @@ from typing import Any, Iterable
 import numpy as np
 import pandas as pd
 
+from ftbsysid._util import jsonable
+
 from . import segment as seg
 from .clocks import ClockAlignment, align
 from .errors import BadRunFile, IngestWarning
@@ -57,23 +59,6 @@ COLUMNS: tuple[str, ...] = (
 STOP_GUARD_S = 0.020  # the free segment ends this much before the stop event
 ALPHA_MATCH = math.radians(0.1)
 _N_BLOCKS = 10
-
-
-def _json(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {str(k): _json(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _json(v.tolist())
-    if isinstance(v, (np.integer,)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        f = float(v)
-        return f if math.isfinite(f) else None
-    if hasattr(v, "to_dict"):
-        return _json(v.to_dict())
-    return v
 
 
 @dataclass(frozen=True)
@@ -137,7 +122,7 @@ class RunMeta:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe dict (NaN/Inf become None)."""
-        return _json({
+        return jsonable({
             "path": self.path, "run_id": self.run_id, "kind": self.kind,
             "started_utc": self.started_utc, "alpha": self.alpha,
             "operator_notes": self.operator_notes, "conditions": self.conditions,
@@ -549,7 +534,7 @@ def inspect_run(run: Run) -> dict[str, Any]:
                    "cmu_right": h.cmu_right, "cmu_left": h.cmu_left} for h in m.holds],
         "tare": m.tare, "warnings": list(m.warnings),
     }
-    return _json(d)
+    return jsonable(d)
 
 
 def format_inspect(d: dict[str, Any]) -> str:
