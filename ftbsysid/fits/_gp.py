@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve, eigh as _eigh
+from scipy.linalg import cho_factor, cho_solve
 from scipy.linalg.lapack import dtrtrs
 from scipy.optimize import minimize
 

@@ -16,17 +16,19 @@ linear combination of the packed table coefficients (the Hermite coefficients ar
 linear in the node values). scipy's trust-region least squares does the rest.
 
 Uncertainty. Sigma = Cramer-Rao bound with Morelli and Klein's coloured-residual
-correction (:mod:`ftbsysid.uncertainty.colored`), plus the uncertainty of the static
-tables propagated to first order through the fit (the table's posterior modes from the
-static database: d theta / d z = -(S^T W S)^-1 S^T W dy/dz), or, with
-``refine_static=True``, the mode coefficients z are fitted jointly with a N(0, 1) prior
-and their uncertainty is part of the bound. A bootstrap over runs is a second opinion.
+correction (:mod:`ftbsysid.uncertainty.colored`). The static table is uncertain too (the
+GP posterior of the static database): by default its modes over the region the free runs
+visit are fitted jointly with a N(0, 1) prior each, so their uncertainty is part of the
+bound; with ``refine_static=False`` the table is held and its modes are propagated to
+first order (d theta / d z = -(S^T W S)^-1 S^T W dy/dz). A bootstrap over runs is a
+second opinion. Measured on synthetic campaigns (benchmarks/calibration_free.py): right
+for data made by the model itself, 1.3 to 1.8 times too small for the most correlated
+derivatives through the whole measurement chain, more with estimated tables.
 """
 
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass, field, replace
 from typing import Any, Mapping, Sequence
 
@@ -42,7 +44,7 @@ from ftbsysid.fits.result import (
 )
 from ftbsysid.model import ModelParams, StaticTables
 from ftbsysid.model import _kernel
-from ftbsysid.model.params import FREE_FIT_NAMES, PACKED_NAMES, UNITS, pack_params
+from ftbsysid.model.params import FREE_FIT_NAMES, PACKED_NAMES, UNITS
 from ftbsysid.model.simulate import simulate_many_raw, simulate_raw
 from ftbsysid.model.tables import PackedTables
 from ftbsysid.uncertainty.colored import correlation, cramer_rao
@@ -50,7 +52,6 @@ from ftbsysid.uncertainty.colored import correlation, cramer_rao
 #: Output channels a free fit can use, and their column in the simulator output.
 OUTPUT_COLUMNS = {"phi": 0, "gamma": 1, "gamma_dd": 5, "M_phi": 10, "M_gamma": 11}
 _NX = 4  # nuisance parameters per run: phi0, gamma0, phi_d0, gamma_d0
-_NUISANCE = ("phi0", "gamma0", "phi_d0", "gamma_d0")
 _NUISANCE_SCALE = (0.01, 0.01, 0.05, 0.05)
 _EQ_COLUMNS = ("phi", "gamma", "phi_d", "gamma_d", "phi_dd", "gamma_dd", "M_phi", "M_gamma")
 
@@ -545,7 +546,6 @@ class FreeFit:
         base : ModelParams, optional
             Fixed parameters; default: the rig constants of the first run.
         """
-        from scipy.optimize import least_squares
 
         runs = list(runs.free) if hasattr(runs, "free") else list(runs)
         if not runs:

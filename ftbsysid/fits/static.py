@@ -820,7 +820,6 @@ def build_static_database(
         deltas0[:, :, :, k0] = U0.T.reshape(-1, n_p, n_g)
         for lv in others:
             gp = lv.gps[c]
-            d = list(lv.dims)
             Xa, imap = active[lv.dims]
             mu_a, S_a = gp.predict(Xa, full_cov=True)
             W_a = gp.weights(Xa)
@@ -864,8 +863,6 @@ def build_static_database(
             "rms": {c: float(np.sqrt(np.mean(df[f"resid_{c}"].to_numpy()[lv.idx] ** 2)))
                     for c in CHANNELS},
         })
-        if lv.k != k0 and 1 not in lv.dims and 1 in zero.dims:
-            pass  # documented default: gamma dependence of F_c is none
 
     # ---- equilibrium --------------------------------------------------------------------
     eq = _equilibrium(tables, modes, zero, Xh, yh, se, k0, warn)

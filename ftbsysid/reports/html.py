@@ -10,7 +10,7 @@ import base64
 import io
 import math
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 

@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import shutil
-import warnings
 from pathlib import Path
 from typing import Callable
 
 import h5py
-import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent.parent

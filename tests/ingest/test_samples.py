@@ -10,10 +10,10 @@ import warnings
 import numpy as np
 import pytest
 
-from ftbsysid.ingest import (COLUMNS, BadRunFile, IngestWarning, format_inspect, inspect_run,
+from ftbsysid.ingest import (COLUMNS, IngestWarning, format_inspect, inspect_run,
                              load, load_campaign)
 
-from ingest_helpers import SAMPLES, replace, sample
+from ingest_helpers import sample
 
 KINDS = {"run_0001": "step", "run_0002": "free", "run_0003": "static", "run_0004": "step",
          "run_0005": "wind_off"}

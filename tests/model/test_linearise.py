@@ -10,7 +10,6 @@ import pytest
 from ftbsysid.model import (
     PAPER_TABLE1,
     PAPER_TABLE2,
-    LinearBlowing,
     NoEquilibriumError,
     StaticTables,
     describing_function,
