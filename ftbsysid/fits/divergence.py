@@ -99,21 +99,25 @@ def divergence_check(
     from ftbsysid.model import initial_state
 
     warnings: list[str] = []
+    reason = ""
     if equilibrium is None:
         try:
             equilibrium = find_equilibrium(tables)
         except ValueError as e:
-            equilibrium = (0.0, 0.0)
-            warnings.append(f"no equilibrium found on the static table ({e}); linearised at phi = gamma = 0")
+            equilibrium = (float("nan"), float("nan"))
+            reason = f"no static equilibrium on the table ({e})"
     phi_E, gamma_E = equilibrium
-    C_phi, C_gamma, D_phi, D_gamma = static_derivatives(tables, phi_E, gamma_E, 0.0)
-    if not all(math.isfinite(v) for v in (C_phi, C_gamma, D_phi, D_gamma)):
+    if not reason:
+        C_phi, C_gamma, D_phi, D_gamma = static_derivatives(tables, phi_E, gamma_E, 0.0)
+        if not all(math.isfinite(v) for v in (C_phi, C_gamma, D_phi, D_gamma)):
+            reason = ("the static tables do not give all four slopes at the equilibrium "
+                      "(a sweep in phi and one in gamma are needed)")
+    if reason:
         return {
             "predicted": None, "significant": None, "consistent_with_measurement": None,
             "eigenvalue": None, "eigenvalues": [], "equilibrium": {"phi": phi_E, "gamma": gamma_E},
             "static_derivatives": None, "per_run": [],
-            "summary": "cannot tell: the static tables do not give all four slopes at the equilibrium "
-                       "(a sweep in phi and one in gamma are needed)",
+            "summary": f"cannot tell: {reason}",
             "warnings": warnings,
         }
     lin = LinearBlowing(C_phi=C_phi, C_gamma=C_gamma, D_phi=D_phi, D_gamma=D_gamma)

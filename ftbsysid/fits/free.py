@@ -739,6 +739,8 @@ class FreeFit:
                 initial_conditions={d.run_id: ic[r] for r, d in enumerate(data)},
                 equilibrium=eq, table_directions=dirs,
             )
+            if not converged:
+                div["summary"] = "(the fit did not converge) " + div["summary"]
             res = replace(res, divergence=div)
         self.result_ = FreeFitResult(
             result=res, params=fitted, names=names, cov=cov,
