@@ -46,16 +46,9 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-# Copied from tests/fits/test_free.py (the tests are not importable from the package).
-CHANGED_MODEL = {
-    "C_pd": -0.8e-3, "C_gd": -1.3e-3, "C_pdd": 0.6e-4, "D_pd": 0.8e-3, "D_gd": -3.2e-3,
-    "D_gdd": -0.9e-3, "tau_phi": 0.045, "tau_gamma": 0.03,
-}
-FREE_ONLY = {
-    "phi_sweep_deg": [], "gamma_sweep_deg": [], "grid_phi_deg": [], "grid_gamma_deg": [],
-    "phi_sweep_cmu": [], "gamma_sweep_cmu": [], "cmu_sweep": [], "cmu_sweep_phi_deg": [], "grid_cmu": [],
-    "step_cmu": [], "step_repeats": 0, "n_free": 4,
-}
+from ftbsysid.datasets.presets import FREE_ONLY_PLAN as FREE_ONLY  # noqa: E402
+from ftbsysid.datasets.presets import OFF_PAPER_MODEL as CHANGED_MODEL  # noqa: E402
+
 #: The default test day (static runs included) with 4 free runs and no step runs.
 WITH_STATIC = {"n_free": 4, "step_repeats": 0, "step_cmu": []}
 

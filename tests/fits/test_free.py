@@ -14,19 +14,9 @@ import pytest
 
 import ftbsysid
 from ftbsysid.datasets import CampaignSpec, load_truth, make_campaign
+from ftbsysid.datasets.presets import FREE_ONLY_PLAN, OFF_PAPER_MODEL
 from ftbsysid.fits.free import FreeFit, FreeFitError
 from ftbsysid.model.params import FREE_FIT_NAMES
-
-CHANGED_MODEL = {
-    "C_pd": -0.8e-3, "C_gd": -1.3e-3, "C_pdd": 0.6e-4, "D_pd": 0.8e-3, "D_gd": -3.2e-3,
-    "D_gdd": -0.9e-3, "tau_phi": 0.045, "tau_gamma": 0.03,
-}
-FREE_ONLY = {
-    "phi_sweep_deg": [], "gamma_sweep_deg": [], "grid_phi_deg": [], "grid_gamma_deg": [],
-    "phi_sweep_cmu": [], "gamma_sweep_cmu": [], "cmu_sweep": [], "cmu_sweep_phi_deg": [], "grid_cmu": [],
-    "step_cmu": [], "step_repeats": 0, "n_free": 4,
-}
-
 
 def _fit(folder, **kw):
     truth = load_truth(folder)
@@ -41,7 +31,7 @@ def _fit(folder, **kw):
 @pytest.fixture(scope="module")
 def unstable(tmp_path_factory):
     out = tmp_path_factory.mktemp("free_unstable")
-    make_campaign(out, seed=21, spec=CampaignSpec().updated({"model": CHANGED_MODEL, "plan": FREE_ONLY}))
+    make_campaign(out, seed=21, spec=CampaignSpec().updated({"model": OFF_PAPER_MODEL, "plan": FREE_ONLY_PLAN}))
     return _fit(out)
 
 
@@ -52,7 +42,7 @@ def stable(tmp_path_factory):
     dynamic values); released runs drift back instead of running to a stop."""
     out = tmp_path_factory.mktemp("free_stable")
     spec = CampaignSpec().updated({
-        "model": CHANGED_MODEL, "plan": {**FREE_ONLY, "n_free": 3, "free_max_s": 2.5},
+        "model": OFF_PAPER_MODEL, "plan": {**FREE_ONLY_PLAN, "n_free": 3, "free_max_s": 2.5},
         "aero": {"D_gamma": -0.10, "D_phi": -0.02, "D_kink": 0.0, "D_phi3": 0.0},
     })
     make_campaign(out, seed=22, spec=spec)
