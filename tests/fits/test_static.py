@@ -206,3 +206,32 @@ def test_sparse_grid_gives_larger_sigma_off_axis(tmp_path):
         off = s[ip(12.5), ig(10)]
         assert off > 1.5 * on, (ch, on, off)
     assert not bool(db.covers(0.0, 25 * DEG))
+
+
+def test_region_modes_complete_where_the_runs_go(built, tmp_path):
+    """Modes restricted to a region (what the free fit refines): inside it they carry the
+    no-blowing posterior variance of the nodes (the node std is the GP's own, so the sum
+    of squares of the modes must approach it: >= 90 % at the median node with 30 modes
+    per channel), outside it they are exactly zero, and they survive a save/load."""
+    from ftbsysid.fits.static import load_static_database
+
+    _, _, db = built
+    phi = np.radians([-5.0, 5.0])
+    gam = np.radians([-10.0, 10.0])
+    modes = db.region_modes(phi, gam)
+    k0 = int(np.flatnonzero(db.tables.cmu == 0.0)[0])
+    tb = db.tables
+    inside = ((tb.phi[:, None] >= -5 * DEG - 1e-9) & (tb.phi[:, None] <= 5 * DEG + 1e-9)
+              & (tb.gamma[None, :] >= -10 * DEG - 1e-9) & (tb.gamma[None, :] <= 10 * DEG + 1e-9))
+    far = (np.abs(tb.phi[:, None]) > 20 * DEG) | (np.abs(tb.gamma[None, :]) > 25 * DEG)
+    for ch in ("M_phi", "M_gamma"):
+        ms = [m for m in modes if m.channel == ch]
+        assert 0 < len(ms) <= 30
+        var = sum(m.delta[:, :, k0] ** 2 for m in ms)
+        ratio = var[inside] / db.node_std[ch][:, :, k0][inside] ** 2
+        assert np.median(ratio) > 0.9 and np.all(ratio < 1.0 + 1e-6)
+        assert all(np.all(m.delta[:, :, k0][far] == 0.0) for m in ms)
+        assert all(np.all(np.delete(m.delta, k0, axis=2) == 0.0) for m in ms)
+    db2 = load_static_database(db.save_hdf5(tmp_path / "s.h5"))
+    for a, b in zip(modes, db2.region_modes(phi, gam)):
+        np.testing.assert_allclose(a.delta, b.delta, atol=1e-12 * max(1e-300, np.abs(a.delta).max()))
