@@ -204,6 +204,7 @@ def fit_free(
     refine_static: bool = typer.Option(True, "--refine-static/--no-refine-static",
                                        help="Refine the static table jointly (prior from the holds)."),
     bootstrap: int = typer.Option(0, "--bootstrap", help="Bootstrap resamples over runs (0: none)."),
+    starts: int = typer.Option(2, "--starts", help="Starting points of the optimiser (>1 also checks for a second minimum)."),
     outputs: str = typer.Option("phi,gamma", "--outputs", help="Fitted outputs: phi,gamma[,gamma_dd,M_phi,M_gamma]."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the result as JSON."),
     seed: int = typer.Option(0, "--seed"),
@@ -226,7 +227,7 @@ def fit_free(
             lags = None
             typer.echo("warning: no step runs and no --blowing file: tau_l, tau_n at their defaults", err=True)
         est = FreeFit(outputs=[o.strip() for o in outputs.split(",") if o.strip()], refine_static=refine_static,
-                      bootstrap=bootstrap, seed=seed)
+                      bootstrap=bootstrap, seed=seed, starts=starts)
         return _finish(est.fit(camp, db, blowing=lags), json_out, quiet)
 
     raise typer.Exit(_run(go))

@@ -505,13 +505,17 @@ class FreeFit:
         Fractions of each run fitted in turn (the last is always the whole run).
     divergence : bool
         Run the divergence check (:mod:`ftbsysid.fits.divergence`) on the result.
+    starts : int
+        Number of starting points (the first from ``start``, the second generic, the
+        rest random about the first); the lowest minimum wins, and a second minimum that
+        fits about as well but lies far away is reported as a warning.
     """
 
     def __init__(self, params: Any = None, *, outputs: Sequence[str] = ("phi", "gamma"),
                  refine_static: bool = True, n_refine: int | None = None, propagate_tables: bool = True,
                  bootstrap: int = 0, seed: int = 0, max_nfev: int = 100, effects: Any = None,
                  start: str = "equation_error", horizons: Sequence[float] = (0.5, 1.0),
-                 divergence: bool = True):
+                 divergence: bool = True, starts: int = 2):
         unknown = set(outputs) - set(OUTPUT_COLUMNS)
         if unknown:
             raise ValueError(f"unknown output(s) {sorted(unknown)}; choose from {sorted(OUTPUT_COLUMNS)}")
@@ -528,6 +532,7 @@ class FreeFit:
             raise ValueError("start must be 'equation_error' or 'generic'")
         self.start = start
         self.divergence = divergence
+        self.starts = max(1, int(starts))
         self.horizons = tuple(horizons) if horizons and horizons[-1] >= 1.0 else (*tuple(horizons or ()), 1.0)
 
     # -- main entry ------------------------------------------------------------------
@@ -583,14 +588,21 @@ class FreeFit:
                                 np.full(n_z, 1e-2)])
         x0 = np.clip(x0, np.asarray(lo, float) + 1e-12 * scale, np.asarray(hi, float) - 1e-12 * scale)
         # Divergent motion makes the output-error cost multimodal: fit the first part of
-        # each run first (where the model cannot yet run away), then the whole of it.
+        # each run first (where the model cannot yet run away), then the whole of it; with
+        # several starts, keep the lowest minimum and remember the others.
         nfev = 0
-        for frac in self.horizons:
-            p_h = prob if frac >= 1.0 else _Problem([d.head(frac) for d in data], tables, theta, vary,
-                                                    self.outputs, modes, n_z, eff)
-            sol = _solve(p_h, x0, steps, lo, hi, scale, self.max_nfev)
-            x0 = sol.x
-            nfev += int(sol.njev or 0)
+        heads = {frac: prob if frac >= 1.0 else _Problem([d.head(frac) for d in data], tables, theta, vary,
+                                                         self.outputs, modes, n_z, eff)
+                 for frac in self.horizons}
+        found = []
+        for xs in self._starts(x0, names, P, scale, lo, hi):
+            for frac in self.horizons:
+                sol = _solve(heads[frac], xs, steps, lo, hi, scale, self.max_nfev)
+                xs = sol.x
+                nfev += int(sol.njev or 0)
+            found.append(sol)
+        found.sort(key=lambda r: r.cost)
+        sol = found[0]
         x = sol.x
         warns: list[str] = []
         converged = bool(sol.status > 0)
@@ -643,6 +655,14 @@ class FreeFit:
                 warns.append("bootstrap over runs and Cramer-Rao sigma disagree by more than a factor 2 for: "
                              + ", ".join(dis) + (f" (only {len(data)} runs: the bootstrap is coarse)" if len(data) < 8 else ""))
 
+        for other in found[1:]:
+            # another minimum about as good (likelihood ratio below 2 sigma) but far away:
+            # the data cannot choose between them
+            far = [n for j, n in enumerate(names) if sig[j] > 0 and abs(other.x[j] - x[j]) > 3 * sig[j]]
+            if other.status > 0 and other.cost - sol.cost < 2.0 and far:
+                warns.append(f"a second minimum fits about as well (cost +{other.cost - sol.cost:.2f}) with "
+                             "different " + ", ".join(far) + ": the data cannot choose between them")
+                break
         tab_dom = [n for j, n in enumerate(names) if cov_tab[j, j] > 9.0 * max(cov_crb[j, j], 1e-300)]
         if tab_dom:
             warns.append("the uncertainty of the static tables dominates the sigma of " + ", ".join(tab_dom)
@@ -749,6 +769,24 @@ class FreeFit:
             z=z, tables=fit_tables,
         )
         return self.result_
+
+    def _starts(self, x0: np.ndarray, names: Sequence[str], P: Any, scale: np.ndarray, lo, hi):
+        """Starting points: the given one, then generic values for the parameters the caller
+        did not set (zero damping, 30 ms lags), then random draws about the first."""
+        yield x0
+        if self.starts < 2:
+            return
+        user = set(self.params or ())
+        generic = x0.copy()
+        for j, n in enumerate(names):
+            if n not in user:
+                generic[j] = 0.03 if n.startswith("tau_") else 0.0
+        yield np.clip(generic, np.asarray(lo, float) + 1e-12 * scale, np.asarray(hi, float) - 1e-12 * scale)
+        rng = np.random.default_rng(self.seed)
+        for _ in range(self.starts - 2):
+            xr = x0.copy()
+            xr[: len(names)] += 0.5 * scale[: len(names)] * rng.standard_normal(len(names))
+            yield np.clip(xr, np.asarray(lo, float) + 1e-12 * scale, np.asarray(hi, float) - 1e-12 * scale)
 
     def _bootstrap(self, prob: _Problem, x: np.ndarray, lo, hi, scale, steps, n_g: int):
         """Refit on runs drawn with replacement; returns the std of the global parameters."""
