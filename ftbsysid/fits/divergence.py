@@ -150,15 +150,11 @@ def divergence_check(
     if table_directions:
         for dth, dd in table_directions:
             var += float((g @ np.asarray(dth, float) if len(g) else 0.0) + g_d @ np.asarray(dd, float)) ** 2
-        static_sigma = None
-    for n, s in (static_sigma or {}).items():
-        if s is None or not hasattr(lin, n):
-            continue
-        v = getattr(lin, n)
-        h = 1e-4 * max(abs(v), 1e-3)
-        up = LinearBlowing(**{**lin.to_dict(), n: v + h})
-        dn = LinearBlowing(**{**lin.to_dict(), n: v - h})
-        var += ((lam(params, up).real - lam(params, dn).real) / (2 * h) * s) ** 2
+    else:
+        for i, n in enumerate(lin_names):
+            s_n = (static_sigma or {}).get(n)
+            if s_n is not None:
+                var += (g_d[i] * s_n) ** 2
     sig = math.sqrt(var) if var > 0 else None
 
     per_run = []

@@ -796,15 +796,17 @@ class StepFit:
                             "the transient is not first order (e.g. a faster, higher-order part)")
         return out
 
+    def _lag_estimates(self, g: Mapping[str, Any], lags) -> dict[str, Estimate]:
+        """tau (and dead time) of each channel from one fit's values and sigmas."""
+        params = {f"tau_{lag}": self._estimate(g, f"tau_{lag}", "s") for lag, _ in lags}
+        if self.delay:
+            params.update({f"T_d_{lag}": self._estimate(g, f"T_d_{lag}", "s") for lag, _ in lags})
+        return params
+
     def _assemble(self, data, joint, per, provenance) -> "StepFitResult":
         lags = self._lags()
         warn: list[str] = []
-        params: dict[str, Estimate] = {}
-        for lag, ch in lags:
-            params[f"tau_{lag}"] = self._estimate(joint, f"tau_{lag}", "s")
-        if self.delay:
-            for lag, ch in lags:
-                params[f"T_d_{lag}"] = self._estimate(joint, f"T_d_{lag}", "s")
+        params = self._lag_estimates(joint, lags)
         for lag, ch in lags:
             for sd in data:
                 params[f"K_{lag}_{sd.key}"] = self._estimate(joint, f"K_{lag}_{sd.key}", _UNIT[ch])
@@ -909,12 +911,7 @@ class StepFit:
 
     def _per_fit_result(self, sd: _StepData, g: Mapping[str, Any]) -> FitResult:
         lags = self._lags()
-        params: dict[str, Estimate] = {}
-        for lag, ch in lags:
-            params[f"tau_{lag}"] = self._estimate(g, f"tau_{lag}", "s")
-        if self.delay:
-            for lag, ch in lags:
-                params[f"T_d_{lag}"] = self._estimate(g, f"T_d_{lag}", "s")
+        params = self._lag_estimates(g, lags)
         for lag, ch in lags:
             params[f"K_{lag}"] = self._estimate(g, f"K_{lag}_{sd.key}", _UNIT[ch])
         rms = {ch: float(np.sqrt(np.mean(g["resid"][0][:, j] ** 2))) for j, (lag, ch) in enumerate(lags)}
