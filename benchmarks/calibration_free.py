@@ -21,8 +21,12 @@ Usage::
 
     python benchmarks/calibration_free.py --mode true-tables --realisations 30
     python benchmarks/calibration_free.py --mode estimated-tables --realisations 8 --workers 2
+    python benchmarks/calibration_free.py --realisations 200 --scheduler tcp://host:8786
 
-Each fit takes about 5-15 s. BLAS / numba threads are limited to one per worker.
+Each fit takes about 5-15 s. BLAS / numba threads are limited to one per worker. The
+realisations run through :class:`ftbsysid.parallel.Executor`: serially, on ``--workers``
+local Dask processes, or on a Dask cluster (``--scheduler``); the results do not depend
+on which (each realisation is seeded).
 """
 
 from __future__ import annotations
@@ -41,7 +45,6 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
 import warnings  # noqa: E402
-from concurrent.futures import ProcessPoolExecutor, as_completed  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -196,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--realisations", "-R", type=int, default=20)
     ap.add_argument("--mode", choices=MODES, default="true-tables")
-    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--workers", type=int, default=1, help="local worker processes (Dask LocalCluster)")
+    ap.add_argument("--scheduler", default=None, help="address of a Dask scheduler, e.g. tcp://host:8786")
     args = ap.parse_args(argv)
     seeds = list(range(FIRST_SEED, FIRST_SEED + args.realisations))
     t0 = time.perf_counter()
@@ -209,18 +213,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[{len(results)}/{len(seeds)}] seed {r['seed']}: {msg}"
               f"  (elapsed {time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
 
-    if args.workers <= 1:
-        for s in seeds:
-            report(one_realisation(s, args.mode))
-    else:
-        with ProcessPoolExecutor(max_workers=args.workers) as ex:
-            futs = [ex.submit(one_realisation, s, args.mode) for s in seeds]
-            for f in as_completed(futs):
-                report(f.result())
+    from ftbsysid.parallel import Executor
+
+    with Executor(args.workers, args.scheduler, label="realisations") as ex:
+        for r in ex.map(one_realisation, seeds, [args.mode] * len(seeds)):
+            report(r)
     results.sort(key=lambda r: r["seed"])
     print(summarise(results, args.mode))
     print(f"wall time {time.perf_counter() - t0:.1f} s for {len(seeds)} realisations"
-          f" (seeds {seeds[0]}..{seeds[-1]}, {args.workers} worker(s))")
+          f" (seeds {seeds[0]}..{seeds[-1]}, {args.scheduler or f'{args.workers} worker(s)'})")
     for r in results:
         if not r["ok"]:
             print(f"\n--- seed {r['seed']} traceback ---\n{r['traceback']}", file=sys.stderr)

@@ -37,10 +37,11 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from ftbsysid.fits.free import FreeFitError
     from ftbsysid.fits.static import StaticFitError
     from ftbsysid.fits.step import StepFitError
+    from ftbsysid._util import OutputIsInput
     from ftbsysid.ingest import BadRunFile
 
     return (BadRunFile, BadSpec, CampaignExists, FileNotFoundError, NotADirectoryError, PermissionError,
-            StepFitError, StaticFitError, FreeFitError, json.JSONDecodeError)
+            StepFitError, StaticFitError, FreeFitError, json.JSONDecodeError, OutputIsInput, BadGapInput)
 
 
 def _run(fn: Callable[[], T]) -> T:
@@ -91,7 +92,9 @@ def inspect(
 
         doc = inspect_path(path)
         if as_json:
-            typer.echo(json.dumps(doc, indent=2, ensure_ascii=False))
+            from ftbsysid._util import safe_json_text
+
+            typer.echo(safe_json_text(json.dumps(doc, indent=2, ensure_ascii=False)))
         else:
             typer.echo(format_inspect_doc(doc))
         return EXIT_BAD_INPUT if doc.get("bad") and not doc.get("runs") else EXIT_OK
@@ -113,6 +116,16 @@ def _campaign(path: Optional[Path]):
     return camp
 
 
+def _guard(outputs: List[Optional[Path]], camp: Any = None, files: Any = ()) -> None:
+    """Refuse an output that is one of the inputs (a run file, --static, --blowing) or a folder."""
+    from ftbsysid._util import check_outputs
+
+    ins = [Path(p) for p in files if p is not None]
+    if camp is not None:
+        ins += [Path(r.meta.path) for r in camp.runs] + [Path(f) for f, _ in camp.bad]
+    check_outputs(outputs, ins)
+
+
 def _step_runs(paths: List[Path]):
     """Step runs from files and/or campaign folders."""
     from ftbsysid.ingest import load
@@ -126,7 +139,9 @@ def _step_runs(paths: List[Path]):
     return runs
 
 
-def _finish(result: Any, json_out: Optional[Path], quiet: bool) -> int:
+def _finish(result: Any, json_out: Optional[Path], quiet: bool, report_out: Optional[Path] = None,
+            render: Optional[Callable[[Any], str]] = None) -> int:
+    """Print the result, write its JSON and (``render(result)``) its HTML report."""
     from ftbsysid.fits.result import write_json
 
     if not quiet:
@@ -135,6 +150,14 @@ def _finish(result: Any, json_out: Optional[Path], quiet: bool) -> int:
         write_json(json_out, result.to_dict())
         if not quiet:
             typer.echo(f"wrote {json_out}")
+    if report_out is not None and render is not None:
+        from ftbsysid.reports.html import write_html
+
+        with _progress(quiet, "report") as tick:
+            tick(0, 0, "figures")
+            write_html(report_out, render(result))
+        if not quiet:
+            typer.echo(f"report: {report_out}")
     fit = result.to_dict()["fit"]
     return EXIT_OK if fit.get("converged", True) else EXIT_FAILED
 
@@ -159,6 +182,7 @@ def static(
         from ftbsysid.fits.static import build_static_database
 
         camp = _campaign(campaign)
+        _guard([out, json_out], camp)
         db = build_static_database(camp)
         res = db.to_result(Provenance.collect([r.meta.path for r in camp.static]), runs=camp.free)
         if not quiet:
@@ -179,6 +203,7 @@ def fit_step(
     paths: List[Path] = typer.Argument(None, help="Step run files or campaign folders (default: the current folder)."),
     delay: bool = typer.Option(False, "--delay", help="Also fit a dead time per channel."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the result as JSON."),
+    report_out: Optional[Path] = typer.Option(None, "--report", help="Also write a self-contained HTML report."),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
     """Blowing lags tau_l, tau_n (and gains, dead time) from step runs, jointly and per run."""
@@ -187,11 +212,15 @@ def fit_step(
         from ftbsysid.fits.step import StepFit
 
         runs = _step_runs(paths or [])
+        _guard([json_out, report_out], files=[r.meta.path for r in runs])
         if not runs:
             from ftbsysid.ingest import BadRunFile
 
             raise BadRunFile(str(paths[0] if paths else Path.cwd()), "@kind", "no step runs found")
-        return _finish(StepFit(delay=delay).fit(runs), json_out, quiet)
+        from ftbsysid.reports.html import render_step_report
+
+        res = _staged(quiet, "step fit", lambda: StepFit(delay=delay).fit(runs))
+        return _finish(res, json_out, quiet, report_out, lambda r: render_step_report(r, runs))
 
     raise typer.Exit(_run(go))
 
@@ -204,9 +233,13 @@ def fit_free(
     refine_static: bool = typer.Option(True, "--refine-static/--no-refine-static",
                                        help="Refine the static table jointly (prior from the holds)."),
     bootstrap: int = typer.Option(0, "--bootstrap", help="Bootstrap resamples over runs (0: none)."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Local worker processes for the bootstrap (Dask LocalCluster)."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", metavar="ADDRESS",
+                                            help="Run the bootstrap on a Dask cluster, e.g. tcp://host:8786."),
     starts: int = typer.Option(2, "--starts", help="Starting points of the optimiser (>1 also checks for a second minimum)."),
     outputs: str = typer.Option("phi,gamma", "--outputs", help="Fitted outputs: phi,gamma[,gamma_dd,M_phi,M_gamma]."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write the result as JSON."),
+    report_out: Optional[Path] = typer.Option(None, "--report", help="Also write a self-contained HTML report."),
     seed: int = typer.Option(0, "--seed"),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
@@ -218,17 +251,32 @@ def fit_free(
         from ftbsysid.fits.step import StepFit
 
         camp = _campaign(campaign)
-        db = load_static_database(static_db) if static_db else build_static_database(camp)
+        _guard([json_out, report_out], camp, [static_db, blowing])
+        db = load_static_database(static_db) if static_db else \
+            _staged(quiet, "static database", lambda: build_static_database(camp))
         if blowing is not None:
             lags: Any = json.loads(blowing.read_text(encoding="utf-8"))
         elif camp.step:
-            lags = StepFit().fit(camp.step)
+            lags = _staged(quiet, "step fit", lambda: StepFit().fit(camp.step))
         else:
             lags = None
             typer.echo("warning: no step runs and no --blowing file: tau_l, tau_n at their defaults", err=True)
-        est = FreeFit(outputs=[o.strip() for o in outputs.split(",") if o.strip()], refine_static=refine_static,
-                      bootstrap=bootstrap, seed=seed, starts=starts)
-        return _finish(est.fit(camp, db, blowing=lags), json_out, quiet)
+        from ftbsysid.parallel import Executor
+
+        with Executor(workers, scheduler, progress=False if quiet else None, label="bootstrap") as ex:
+            if bootstrap and not ex.serial:
+                try:
+                    ex.client()
+                except (OSError, ValueError) as e:
+                    where = f"--scheduler {scheduler}: cannot reach the Dask scheduler" if scheduler else \
+                        f"--workers {workers}: cannot start local workers"
+                    typer.echo(f"error: {where} ({_one_line(str(e))})", err=True)
+                    return EXIT_BAD_INPUT
+            est = FreeFit(outputs=[o.strip() for o in outputs.split(",") if o.strip()], refine_static=refine_static,
+                          bootstrap=bootstrap, seed=seed, starts=starts, executor=ex)
+            # the bootstrap shows its own bar (one live display at a time)
+            res = _staged(quiet or bool(bootstrap), "free-motion fit", lambda: est.fit(camp, db, blowing=lags))
+            return _finish(res, json_out, quiet, report_out, lambda r: _free_report(r, camp, db, lags))
 
     raise typer.Exit(_run(go))
 
@@ -240,6 +288,7 @@ def datasets_make(
     params: Optional[Path] = typer.Option(None, "--params", help="JSON file overriding the truth and the plan."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a campaign already in OUTDIR."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
+    effects: Optional[str] = typer.Option(None, "--effects", help="Unmodelled effects in the truth: NAME[=VALUE],... (effect names of issue 4 at their typical value, or Effects fields, e.g. T_d=0.01)."),
 ) -> None:
     """Write a synthetic campaign (wind_off, static, step and free runs) and its truth."""
 
@@ -247,11 +296,41 @@ def datasets_make(
         from ftbsysid.datasets import CampaignSpec, make_campaign
 
         spec = CampaignSpec.from_file(params) if params else CampaignSpec()
+        if effects:
+            spec = spec.updated({"effects": _parse_effects(effects)}, source="--effects")
         with _progress(quiet, "simulating runs") as tick:
             info = make_campaign(outdir, seed=seed, spec=spec, overwrite=overwrite, progress=tick)
         typer.echo(f"wrote {len(info.files)} runs to {info.folder} (truth: {info.truth_path.name})")
 
     _run(go)
+
+
+def _parse_effects(text: str) -> dict[str, float]:
+    """``NAME[=VALUE],...`` -> Effects fields: a registry name sets its typical values
+    (VALUE, if given, replaces the first magnitude field); a field name sets that field."""
+    from ftbsysid.datasets import BadSpec
+    from ftbsysid.model.effects import EFFECTS
+
+    out: dict[str, float] = {}
+    for item in (x.strip() for x in text.split(",")):
+        if not item:
+            continue
+        name, _, val = item.partition("=")
+        name = name.strip()
+        try:
+            v = float(val) if val.strip() else None
+        except ValueError:
+            raise BadSpec(f"--effects: {item!r}: {val!r} is not a number") from None
+        if name in EFFECTS:
+            spec = EFFECTS[name]
+            out.update(dict(spec.typical))
+            if v is not None:
+                out[spec.magnitude_fields[0]] = v
+        else:
+            if v is None:
+                raise BadSpec(f"--effects: {name!r} is neither an effect name ({', '.join(EFFECTS)}) nor FIELD=VALUE")
+            out[name] = v
+    return out
 
 
 def _pipeline(campaign_dir: Path, out_html: Path, json_out: Optional[Path], quiet: bool, title: str) -> int:
@@ -261,6 +340,7 @@ def _pipeline(campaign_dir: Path, out_html: Path, json_out: Optional[Path], quie
     from ftbsysid.reports.html import write_report
 
     camp = _campaign(campaign_dir)
+    _guard([out_html, json_out], camp)
     with _progress(quiet, "identifying") as tick:
         ident = identify(camp, progress=lambda what: tick(0, 0, what))
     if not quiet:
@@ -269,7 +349,8 @@ def _pipeline(campaign_dir: Path, out_html: Path, json_out: Optional[Path], quie
                 typer.echo(_one_line_block(part.report()) + "\n")
     if json_out is not None:
         write_json(json_out, ident.to_dict())
-    write_report(out_html, ident, camp, title=title)
+    with _progress(quiet, "report") as tick:
+        write_report(out_html, ident, camp, title=title, progress=lambda what: tick(0, 0, what))
     typer.echo(f"report: {out_html}")
     return EXIT_OK if ident.free is None or ident.free.result.fit.converged else EXIT_FAILED
 
@@ -308,6 +389,168 @@ def demo(
     raise typer.Exit(_run(go))
 
 
+# --- gap (issue 4): the `gap` command goes here -----------------------------------------
+@app.command()
+def gap(
+    campaign: Optional[Path] = typer.Argument(None, help="Campaign folder (default: the current folder)."),
+    fit: Optional[Path] = typer.Option(None, "--fit", help="Fit document (fit-free --json) of the base model; default: identify here."),
+    holdout: Optional[List[str]] = typer.Option(None, "--holdout", help="Run id withheld from the refits (repeatable); default: folds by run."),
+    candidates: Optional[str] = typer.Option(None, "--candidates", help="Comma-separated effect names to try (default: all)."),
+    folds: int = typer.Option(2, "--folds", help="Folds of the cross-validation by run."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write findings, candidates and verdict as JSON."),
+    report_out: Optional[Path] = typer.Option(None, "--report", help="Write a small HTML page with the before/after figure."),
+    augmented: Optional[Path] = typer.Option(None, "--augmented", help="Write the winner's model as a fit document."),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Sim-to-real gap: where the fitted model misses the data, which unmodelled effect explains it."""
+
+    def go() -> int:
+        from ftbsysid.gap import GapDiagnosis, GapSettings
+
+        camp = _campaign(campaign)
+        _guard([json_out, report_out, augmented], camp, [fit])
+        base = None
+        if fit is not None:
+            try:
+                base = json.loads(fit.read_text(encoding="utf-8"))
+            except FileNotFoundError:
+                raise FileNotFoundError(f"{fit}: no such fit document") from None
+            if not isinstance(base, dict) or not isinstance(base.get("parameters", base), dict):
+                raise BadGapInput(f"{fit}: not a fit document (no 'parameters' object)")
+        names = tuple(c.strip() for c in candidates.split(",") if c.strip()) if candidates else None
+        try:
+            settings = GapSettings(candidates=names, n_folds=folds)
+        except ValueError as e:
+            raise BadGapInput(f"--candidates: {e}") from None
+        with _progress(quiet, "gap diagnosis") as tick:
+            try:
+                res = GapDiagnosis(settings).fit(camp, base=base, holdout=holdout or None,
+                                                 progress=lambda m: tick(0, 0, m))
+            except ValueError as e:
+                if type(e) is ValueError or e.__class__.__name__ == "GapDataError":
+                    raise BadGapInput(str(e)) from None
+                raise
+        if not quiet:
+            typer.echo(_one_line_block(res.report()))
+        if json_out is not None:
+            _write_json(json_out, res.to_dict())
+        if augmented is not None and res.augmented is not None:
+            _write_json(augmented, res.augmented)
+        if report_out is not None:
+            import base64
+            import html as _html
+
+            figs = "".join(f'<img alt="{_html.escape(k)}" src="data:image/png;base64,{base64.b64encode(v).decode()}">'
+                           for k, v in res.figures_png().items())
+            from ftbsysid._util import atomic_write_text
+
+            atomic_write_text(report_out, "<!doctype html><meta charset='utf-8'><title>gap diagnosis</title>"
+                              f"<pre>{_html.escape(res.report())}</pre>{figs}\n")
+        return EXIT_OK
+
+    raise typer.Exit(_run(go))
+
+
+class BadGapInput(ValueError):
+    """A bad option or input of the gap command (exit 2)."""
+
+
+
+# --- control (issue 8): the `control` command goes here ---------------------------------
+@app.command()
+def control(
+    fit: Path = typer.Argument(..., help="Fit document: a fit's --json, the identify results.json, "
+                                         "or a parameter file by hand in the same schema (e.g. the paper's Tables 1 and 2)."),
+    weights: Optional[str] = typer.Option(None, "--weights", help="LQR weights 'name=value,...' on phi_d, gamma_d, "
+                                                                  "phi, gamma [1/unit^2] and dC_mu (default: phi 20 deg, gamma 5 deg, dC_mu 0.02)."),
+    static_db: Optional[Path] = typer.Option(None, "--static", help="Static database (ftbsysid static -o) for the nonlinear prediction."),
+    release: str = typer.Option("38,14", "--release", help="Release attitude phi,gamma [deg]."),
+    duration: float = typer.Option(5.0, "--duration", help="Predicted time after release [s]."),
+    rate: float = typer.Option(200.0, "--rate", help="Controller sample rate [Hz]."),
+    cmu_max: float = typer.Option(0.08, "--cmu-max", help="Blowing limit |C_mu|."),
+    draws: int = typer.Option(500, "--draws", help="Monte Carlo draws over the fit's covariance (0: none)."),
+    nonlinear_draws: int = typer.Option(20, "--nonlinear-draws", help="Of those, run on the nonlinear model."),
+    seed: int = typer.Option(0, "--seed"),
+    runs: Optional[Path] = typer.Option(None, "--runs", help="Campaign folder: compare the prediction with its closed_loop runs."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write A, B, K, eigenvalues and the predictions as JSON."),
+    report_out: Optional[Path] = typer.Option(None, "--report", help="Write an HTML report with the time histories."),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """LQR controller from a fit: linearisation, gain, margins, nonlinear closed-loop prediction, robustness."""
+
+    def go() -> int:
+        import math
+
+        from numpy.linalg import LinAlgError
+
+        from ftbsysid.control.closed_loop import ClosedLoopSettings
+        from ftbsysid.control.design import design_controller
+        from ftbsysid.control.lqr import BadWeights, LQRWeights
+        from ftbsysid.control.plant import BadFitFile, load_plant
+        from ftbsysid.control.robustness import Robustness
+
+        try:
+            _guard([json_out, report_out], files=[fit, static_db])
+            try:
+                rel = tuple(math.radians(float(x)) for x in release.split(","))
+            except ValueError:
+                rel = ()
+            if len(rel) != 2:
+                raise BadWeights(f"--release: expected 'phi,gamma' in deg, got {release!r}")
+            w = LQRWeights.parse(weights) if weights else None
+            try:
+                settings = ClosedLoopSettings(rate_hz=rate, duration=duration, cmu_max=cmu_max, seed=seed)
+            except ValueError as e:
+                raise BadWeights(f"settings: {e}") from None
+            tables = None
+            if static_db is not None:
+                from ftbsysid.fits.static import load_static_database
+
+                tables = load_static_database(static_db).tables
+            plant = load_plant(fit, tables=tables)
+            cl_runs = list(_campaign(runs).closed_loop) if runs is not None else []
+            if runs is not None and not cl_runs:
+                raise BadFitFile(str(runs), "(campaign)", "no closed_loop runs")
+            rob = Robustness(draws, seed, nonlinear_draws) if draws > 0 else None
+        except (BadFitFile, BadWeights) as e:
+            typer.echo(f"error: {_one_line(str(e))}", err=True)
+            return EXIT_BAD_INPUT
+        try:
+            design = design_controller(plant, w, settings, rel, rob, cl_runs)
+        except (LinAlgError, ValueError) as e:
+            typer.echo(f"error: design failed: {_one_line(str(e))}", err=True)
+            return EXIT_FAILED
+        if not quiet:
+            typer.echo(_one_line_block(design.report()))
+        if json_out is not None:
+            _write_json(json_out, design.to_dict())
+            if not quiet:
+                typer.echo(f"wrote {json_out}")
+        if report_out is not None:
+            from ftbsysid.control.report import write_control_report
+
+            write_control_report(report_out, design)
+            if not quiet:
+                typer.echo(f"report: {report_out}")
+        return EXIT_OK if design.gains["lqr"].sampled_stable else EXIT_FAILED
+
+    raise typer.Exit(_run(go))
+
+
+
+def _free_report(res: Any, camp: Any, db: Any, lags: Any) -> str:
+    from ftbsysid.reports.html import render_free_report
+
+    return render_free_report(res, camp, db, step=lags if hasattr(lags, "run_ids") else None)
+
+
+def _staged(quiet: bool, label: str, fn: Callable[[], T]) -> T:
+    """``fn()`` under a progress display (a spinner: the fits do not report steps)."""
+    with _progress(quiet, label) as tick:
+        tick(0, 0, "running")
+        return fn()
+
+
 class _progress:
     """A rich progress bar on a terminal; silent with --quiet or when not a terminal."""
 
@@ -319,9 +562,11 @@ class _progress:
 
     def __enter__(self) -> Callable[[int, int, str], None]:
         if self.enabled:
+            from rich.console import Console
             from rich.progress import Progress
 
-            self._bar = Progress(transient=True)
+            # on stderr: stdout carries the results (and may be piped)
+            self._bar = Progress(console=Console(stderr=True), transient=True)
             self._bar.__enter__()
             self._task = self._bar.add_task(self.label, total=None)
 

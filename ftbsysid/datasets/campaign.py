@@ -69,6 +69,8 @@ class _Script:
     release: float | None = None
     x_release: tuple[float, float] | None = None
     notes: str = ""
+    control_seed: int = 0  # closed_loop runs: seed of the controller's measurement noise
+    controller: dict[str, Any] | None = None  # closed_loop runs: filled by _physics
 
 
 @dataclass(frozen=True)
@@ -161,6 +163,25 @@ def _free_script(
     )
 
 
+def _closed_loop_script(
+    run_id: str, phi0: float, gamma0: float, spec: CampaignSpec, rng: np.random.Generator, t0: float
+) -> _Script:
+    """Like a free run, blowing commanded by the controller from the release on."""
+    from ftbsysid.datasets.spec import BadSpec
+
+    plan, dt = spec.plan, 1.0 / (spec.sensors.rate_daq * OVERSAMPLE)
+    if plan.closed_loop_gain not in ("lqr", "paper"):
+        raise BadSpec(f"plan.closed_loop_gain: expected 'lqr' or 'paper', got {plan.closed_loop_gain!r}")
+    if not (plan.closed_loop_s > 0 and plan.closed_loop_rate_hz > 0 and 0 <= plan.closed_loop_cmu0 < plan.closed_loop_cmu_max):
+        raise BadSpec("plan.closed_loop_*: need closed_loop_s > 0, closed_loop_rate_hz > 0 and "
+                      "0 <= closed_loop_cmu0 < closed_loop_cmu_max")
+    n = int(round((plan.free_pre_s + plan.closed_loop_s) / dt)) + 1
+    t = t0 + np.arange(n) * dt
+    t_rel = t0 + plan.free_pre_s + rng.uniform(0.0, 0.01)
+    return _Script(run_id, "closed_loop", t, np.zeros_like(t), release=float(t_rel), x_release=(phi0, gamma0),
+                   control_seed=int(rng.integers(0, 2**31)))
+
+
 def _plan_scripts(spec: CampaignSpec, rng: np.random.Generator) -> list[_Script]:
     """The run list of a test day: wind_off, static sweeps, steps, free runs."""
     p = spec.plan
@@ -196,6 +217,11 @@ def _plan_scripts(spec: CampaignSpec, rng: np.random.Generator) -> list[_Script]
         gamma0 = spec.aero.gamma_E + rng.uniform(-p.free_init_deg, p.free_init_deg) * d
         c = p.free_cmu[i % len(p.free_cmu)] if p.free_cmu else 0.0
         scripts.append(_free_script(rid(), phi0, gamma0, c, spec, rng, t0()))
+    for _ in range(p.n_closed_loop):
+        # about the paper's release (Fig. 13), +-1 deg so that the runs differ
+        phi0 = (p.closed_loop_init_deg[0] + rng.uniform(-1.0, 1.0)) * d
+        gamma0 = (p.closed_loop_init_deg[1] + rng.uniform(-1.0, 1.0)) * d
+        scripts.append(_closed_loop_script(rid(), phi0, gamma0, spec, rng, t0()))
     return scripts
 
 
@@ -228,8 +254,15 @@ def _physics(script: _Script, spec: CampaignSpec, tables: Any, effects: Any) -> 
         assert script.release is not None and script.x_release is not None
         i_rel = int(np.searchsorted(t, script.release))
         phi0, gamma0 = script.x_release
-        x0 = initial_state(m, tables, phi0, gamma0, cmu0=float(cmu[0]))
-        tr = simulate(m, tables, t[i_rel:], cmu[i_rel:], x0, effects=effects)
+        if script.kind == "closed_loop":
+            from ftbsysid.control.closed_loop import synthetic_closed_loop
+
+            tr, script.controller = synthetic_closed_loop(spec, tables, effects, t[i_rel:], phi0, gamma0,
+                                                          script.control_seed)
+            cmu = np.concatenate([cmu[:i_rel], tr.cmu])
+        else:
+            x0 = initial_state(m, tables, phi0, gamma0, cmu0=float(cmu[0]))
+            tr = simulate(m, tables, t[i_rel:], cmu[i_rel:], x0, effects=effects)
         n_pre = i_rel
         phi = np.concatenate([np.full(n_pre, phi0), tr.phi])
         gamma = np.concatenate([np.full(n_pre, gamma0), tr.gamma])
@@ -461,6 +494,8 @@ def _sense(
     }
     if script.x_release is not None:
         truth_run["release_attitude"] = {"phi": script.x_release[0], "gamma": script.x_release[1]}
+    if script.controller is not None:
+        truth_run["controller"] = script.controller
     return run, truth_run, truth_series
 
 

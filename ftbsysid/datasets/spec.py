@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from ftbsysid.datasets.aero import AeroTruth
+from ftbsysid.model.effects import Effects
 from ftbsysid.model.params import ModelParams
 
 DEG = math.pi / 180.0
@@ -163,6 +164,19 @@ class PlanSpec:
         Fixed blowing of the free runs, cycled over the runs [-].
     free_pre_s, free_max_s, free_post_s : float
         Locked time before release, longest free motion, recording after the stop [s].
+    n_closed_loop : int
+        Number of closed_loop runs (0: none, the default).
+    closed_loop_init_deg : tuple of float
+        (phi, gamma) release attitude of the closed_loop runs [deg] (paper Fig. 13).
+    closed_loop_s : float
+        Controlled time after release [s].
+    closed_loop_gain : str
+        ``"lqr"``: LQR with the default weights of ``ftbsysid.control`` on the truth's
+        linearisation; ``"paper"``: the paper's K (Eq. 22).
+    closed_loop_rate_hz : float
+        Controller sample rate [Hz].
+    closed_loop_cmu0, closed_loop_cmu_max : float
+        Blowing bias C_mu0 of Eq. 13 and blowing limit [-].
     """
 
     phi_sweep_deg: tuple[float, ...] = tuple(float(x) for x in range(-30, 31, 5))
@@ -190,6 +204,13 @@ class PlanSpec:
     free_pre_s: float = 0.5
     free_max_s: float = 4.0
     free_post_s: float = 0.3
+    n_closed_loop: int = 0
+    closed_loop_init_deg: tuple[float, float] = (38.0, 14.0)
+    closed_loop_s: float = 4.0
+    closed_loop_gain: str = "lqr"
+    closed_loop_rate_hz: float = 200.0
+    closed_loop_cmu0: float = 0.01
+    closed_loop_cmu_max: float = 0.08
 
 
 @dataclass(frozen=True)
@@ -201,6 +222,8 @@ class CampaignSpec:
     rig: RigSpec = field(default_factory=RigSpec)
     sensors: SensorSpec = field(default_factory=SensorSpec)
     plan: PlanSpec = field(default_factory=PlanSpec)
+    #: Unmodelled effects in the truth (all off by default; ``{"effects": {"T_d": 0.005}}``).
+    effects: Effects = field(default_factory=Effects)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -209,6 +232,7 @@ class CampaignSpec:
             "rig": _plain(dataclasses.asdict(self.rig)),
             "sensors": _plain(dataclasses.asdict(self.sensors)),
             "plan": _plain(dataclasses.asdict(self.plan)),
+            "effects": self.effects.to_dict(),
         }
 
     def updated(self, overrides: Mapping[str, Any], source: str = "overrides") -> "CampaignSpec":
@@ -227,7 +251,10 @@ class CampaignSpec:
                 if k not in names:
                     raise BadSpec(f"{source}: {section}.{k}: unknown field")
                 upd[k] = _coerce(getattr(current, k), v, f"{source}: {section}.{k}")
-            changes[section] = dataclasses.replace(current, **upd)
+            try:
+                changes[section] = dataclasses.replace(current, **upd)
+            except ValueError as e:  # a section's own validation (e.g. effects: T_d >= 0)
+                raise BadSpec(f"{source}: {section}: {e}") from None
         return dataclasses.replace(self, **changes)
 
     @classmethod

@@ -28,6 +28,7 @@ derivatives through the whole measurement chain, more with estimated tables.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field, replace
 from typing import Any, Mapping, Sequence
@@ -54,6 +55,31 @@ OUTPUT_COLUMNS = {"phi": 0, "gamma": 1, "gamma_dd": 5, "M_phi": 10, "M_gamma": 1
 _NX = 4  # nuisance parameters per run: phi0, gamma0, phi_d0, gamma_d0
 _NUISANCE_SCALE = (0.01, 0.01, 0.05, 0.05)
 _EQ_COLUMNS = ("phi", "gamma", "phi_d", "gamma_d", "phi_dd", "gamma_dd", "M_phi", "M_gamma")
+#: Outputs logged by the suspension computer, whose clock is aligned to the acquisition
+#: clock through the sync line only to a fraction of a sample: a per-run time offset of
+#: these channels is a nuisance parameter of the fit (``FreeFit(clock_offsets=True)``).
+SUSPENSION_OUTPUTS = ("gamma", "gamma_dd")
+#: Prior sigma of that offset [s] when the run has no clock alignment to tell it
+#: (half a millisecond: a loose bound for sync lines sampled at 1 kHz or faster).
+CLOCK_OFFSET_PRIOR_S = 5e-4
+
+
+def clock_offset_sigma(run: Any, t_acq: float, computer: str = "suspension") -> float:
+    """Uncertainty of a computer's aligned time base at acquisition time ``t_acq`` [s].
+
+    From the sync-line fit (:meth:`ftbsysid.ingest.clocks.ClockAlignment.stderr_at`):
+    the residual rms of the matched transitions over their number, plus the drift's
+    share away from their centre. On 36 synthetic runs the actual error at the free
+    segments' middle had a spread of 0.063 ms for a median predicted 0.053 ms (before
+    the drift share). ``CLOCK_OFFSET_PRIOR_S`` when the run carries no alignment.
+    """
+    c = getattr(getattr(run, "meta", None), "clocks", {}).get(computer)
+    if c is None:
+        return CLOCK_OFFSET_PRIOR_S
+    se = c.stderr_at(t_acq)
+    if not math.isfinite(se) or se <= 0:
+        return CLOCK_OFFSET_PRIOR_S
+    return float(max(se, 1e-7))
 
 
 class FreeFitError(ValueError):
@@ -84,6 +110,12 @@ class FreeRunData:
         (no,) noise of each output from the locked segment before release [SI].
     t_stop : float or None
         Measured time of the stop after release [s], None if the run did not stop.
+    eq : mapping
+        Measured channels for the equation-error start (may be empty).
+    clock_sigma : float
+        Uncertainty of the suspension computer's time base against the acquisition
+        clock over this run [s] (:func:`clock_offset_sigma`): the prior sigma of the
+        run's clock-offset nuisance parameter.
     """
 
     run_id: str
@@ -96,6 +128,7 @@ class FreeRunData:
     sigma: np.ndarray
     t_stop: float | None
     eq: Mapping[str, np.ndarray] = field(default_factory=dict)
+    clock_sigma: float = CLOCK_OFFSET_PRIOR_S
 
     def head(self, fraction: float) -> "FreeRunData":
         """The first ``fraction`` of the run (at least 100 samples)."""
@@ -131,10 +164,18 @@ def prepare_free_runs(runs: Sequence[Any], outputs: Sequence[str] = ("phi", "gam
             raise FreeFitError(f"{run.meta.path}: free segment of run {run.run_id} too short ({len(seg)} samples)")
         t = seg["t"].to_numpy()
         dt = float(np.median(np.diff(t)))
+        # The simulation runs on a uniform grid: a gap (dropped samples) would shift the
+        # measured time history against the model's.
+        jump = np.flatnonzero(np.diff(t) > 1.5 * dt)
+        if jump.size:
+            raise FreeFitError(f"{run.meta.path}: run {run.run_id}: {jump.size} gap(s) in time in the free "
+                               f"segment (first after t={t[jump[0]]:.4f} s); the free fit needs uniform sampling")
         y = np.column_stack([seg[k].to_numpy(float) for k in outputs])
         bad = ~np.all(np.isfinite(y), axis=1)
         if bad.any():
-            raise FreeFitError(f"{run.meta.path}: run {run.run_id}: non-finite {outputs} in the free segment")
+            raise FreeFitError(f"{run.meta.path}: run {run.run_id}: {int(bad.sum())} masked (NaN) samples of "
+                               f"{', '.join(outputs)} in the free segment (first at t={t[bad][0]:.4f} s; "
+                               "clipped or missing data, see the run's warnings); the free fit needs them all")
         try:
             locked = run.segment("locked")
         except KeyError:
@@ -153,6 +194,7 @@ def prepare_free_runs(runs: Sequence[Any], outputs: Sequence[str] = ("phi", "gam
             run_id=run.run_id, path=str(run.meta.path), t0=float(t[0]),
             t=np.arange(t.size) * dt, y=y, cmu=np.ascontiguousarray(seg["cmu_command"].to_numpy(float)),
             x0=x0, sigma=np.array(sig), t_stop=None if t_stop is None else float(t_stop - t[0]), eq=eq,
+            clock_sigma=clock_offset_sigma(run, 0.5 * float(t[0] + t[-1])),
         ))
     return out
 
@@ -209,7 +251,7 @@ class _Problem:
 
     def __init__(self, data: list[FreeRunData], tables: StaticTables, theta: np.ndarray,
                  vary: list[int], outputs: Sequence[str], modes: Sequence[Any], n_z: int,
-                 eff: np.ndarray):
+                 eff: np.ndarray, clock_offsets: bool = False):
         self.data = data
         self.tables = tables
         self.theta0 = theta.copy()
@@ -231,16 +273,54 @@ class _Problem:
         self.w = np.concatenate([np.broadcast_to(1.0 / d.sigma, d.y.shape) for d in data])
         self.n_g = len(vary)
         self.n_runs = len(data)
-        self.n_x = self.n_g + _NX * self.n_runs + n_z
+        # columns (of the fitted outputs) that a suspension-clock offset shifts
+        self.shift_cols = [i for i, k in enumerate(outputs) if k in SUSPENSION_OUTPUTS] if clock_offsets else []
+        self.n_s = self.n_runs if self.shift_cols else 0
+        self.s_prior = np.array([d.clock_sigma for d in data], float) if self.n_s else np.zeros(0)
+        self.n_x = self.n_g + _NX * self.n_runs + n_z + self.n_s
         self.nfev = 0
 
-    # -- parameter vector x = [global (vary), nuisance per run (4), z (n_z)] ----------
+    # -- x = [global (vary), nuisance per run (4), z (n_z), clock offset per run (n_s)] --
+    @property
+    def i_z(self) -> int:
+        """Index of the first table-mode coefficient in x."""
+        return self.n_g + _NX * self.n_runs
+
+    @property
+    def i_s(self) -> int:
+        """Index of the first clock offset in x."""
+        return self.i_z + self.n_z
+
     def split(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         th = self.theta0.copy()
         th[self.vary] = x[: self.n_g]
-        ic = x[self.n_g: self.n_g + _NX * self.n_runs].reshape(self.n_runs, _NX)
-        z = x[self.n_g + _NX * self.n_runs:]
+        ic = x[self.n_g: self.i_z].reshape(self.n_runs, _NX)
+        z = x[self.i_z: self.i_s]
         return th, ic, z
+
+    def clock_shifts(self, x: np.ndarray) -> np.ndarray:
+        """Per-run time offsets of the suspension channels [s] (empty when not fitted)."""
+        return x[self.i_s: self.i_s + self.n_s]
+
+    def _time_derivative(self, y: np.ndarray) -> np.ndarray:
+        """d/dt of the shifted output columns, run by run (central differences)."""
+        out = np.zeros((y.shape[0], len(self.shift_cols)))
+        for r in range(self.n_runs):
+            a, b = self.offsets[r], self.offsets[r + 1]
+            dt = float(self.data[r].t[1] - self.data[r].t[0])
+            out[a:b] = np.gradient(y[a:b][:, self.shift_cols], dt, axis=0)
+        return out
+
+    def _shift(self, y: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """Outputs seen through a clock offset s_r of run r: y(t + s_r) ~ y + s_r dy/dt
+        (s is a fraction of a sample, where the first-order shift is exact enough)."""
+        if not self.n_s or not np.any(s):
+            return y
+        y = y.copy()
+        dy = self._time_derivative(y)
+        per_sample = np.repeat(s, np.diff(self.offsets))
+        y[:, self.shift_cols] += per_sample[:, None] * dy
+        return y
 
     def packed(self, z: np.ndarray) -> PackedTables:
         if z.size == 0 or not np.any(z):
@@ -290,13 +370,25 @@ class _Problem:
 
     def outputs(self, x: np.ndarray) -> np.ndarray:
         th, ic, z = self.split(x)
-        return self.simulate(th[None, :], self.packed(z), self.x0s(ic, z))[0]
+        return self._shift(self.simulate(th[None, :], self.packed(z), self.x0s(ic, z))[0], self.clock_shifts(x))
+
+    def prior_residuals(self, x: np.ndarray) -> np.ndarray:
+        """Prior residuals: z ~ N(0, 1), clock offset of run r ~ N(0, clock_sigma_r^2)."""
+        return np.concatenate([x[self.i_z: self.i_s], self.clock_shifts(x) / self.s_prior])
+
+    def prior_information(self) -> np.ndarray:
+        """Information matrix of those priors, (n_x, n_x)."""
+        P = np.zeros((self.n_x, self.n_x))
+        iz = np.arange(self.i_z, self.i_s)
+        P[iz, iz] = 1.0
+        i_s = np.arange(self.i_s, self.i_s + self.n_s)
+        P[i_s, i_s] = 1.0 / self.s_prior ** 2
+        return P
 
     def residual(self, x: np.ndarray) -> np.ndarray:
-        """Weighted residuals (y - model) / sigma, then the prior residuals of z."""
+        """Weighted residuals (y - model) / sigma, then the prior residuals."""
         r = ((self.y - self.outputs(x)) * self.w).ravel()
-        z = x[self.n_g + _NX * self.n_runs:]
-        return np.concatenate([r, z]) if z.size else r
+        return np.concatenate([r, self.prior_residuals(x)]) if self.n_z or self.n_s else r
 
     def sensitivities(self, x: np.ndarray, steps: np.ndarray, central: bool = False) -> np.ndarray:
         """d(model output)/dx, unweighted, (N_total, no, n_x), by finite differences."""
@@ -304,6 +396,8 @@ class _Problem:
         pk = self.packed(z)
         x0s = self.x0s(ic, z)
         S = np.zeros((self.t_cat.size, self.no, self.n_x))
+        # (the clock shift of the outputs is a fraction of a sample: its effect on the
+        # other sensitivities is second order and left out)
         signs = (1.0, -1.0) if central else (1.0,)
         base = None if central else self.simulate(th[None, :], pk, x0s)[0]
         # global parameters: one batched call
@@ -335,10 +429,17 @@ class _Problem:
         if self.n_z and base is None:
             base = self.simulate(th[None, :], pk, x0s)[0]
         for k in range(self.n_z):
-            j = self.n_g + _NX * self.n_runs + k
+            j = self.i_z + k
             zp = z.copy()
             zp[k] += steps[j]
             S[:, :, j] = (self.simulate(th[None, :], self.packed(zp), self.x0s(ic, zp))[0] - base) / steps[j]
+        if self.n_s:
+            if base is None:
+                base = self.simulate(th[None, :], pk, x0s)[0]
+            dy = self._time_derivative(base)
+            for r in range(self.n_runs):
+                a, b = self.offsets[r], self.offsets[r + 1]
+                S[a:b, self.shift_cols, self.i_s + r] = dy[a:b]
         return S
 
     def mode_sensitivities(self, x: np.ndarray, k_modes: Sequence[int], step: float = 1.0) -> np.ndarray:
@@ -361,10 +462,11 @@ class _Problem:
         # 0.99) and forward-difference errors stall the optimiser short of the minimum
         S = self.sensitivities(x, steps, central=central)
         J = -(S * self.w[:, :, None]).reshape(-1, self.n_x)
-        if self.n_z:
-            Jz = np.zeros((self.n_z, self.n_x))
-            Jz[np.arange(self.n_z), self.n_g + _NX * self.n_runs + np.arange(self.n_z)] = 1.0
-            J = np.vstack([J, Jz])
+        if self.n_z or self.n_s:
+            Jp = np.zeros((self.n_z + self.n_s, self.n_x))
+            Jp[np.arange(self.n_z), self.i_z + np.arange(self.n_z)] = 1.0
+            Jp[self.n_z + np.arange(self.n_s), self.i_s + np.arange(self.n_s)] = 1.0 / self.s_prior
+            J = np.vstack([J, Jp])
         return J
 
     def per_run(self, arr: np.ndarray) -> list[np.ndarray]:
@@ -494,6 +596,11 @@ class FreeFit:
         Number of bootstrap resamples over runs (0: none).
     seed : int
         Seed of the bootstrap.
+    executor : callable, optional
+        ``map``-like callable ``f(fn, iterable)`` the bootstrap refits run through, e.g.
+        :class:`ftbsysid.parallel.Executor` (local processes or a Dask cluster); default
+        the builtin ``map``. The resamples are drawn here, so the result does not
+        depend on it.
     max_nfev : int
         Iteration limit of the optimiser (Jacobian evaluations).
     effects : Effects, optional
@@ -509,13 +616,21 @@ class FreeFit:
         Number of starting points (the first from ``start``, the second generic, the
         rest random about the first); the lowest minimum wins, and a second minimum that
         fits about as well but lies far away is reported as a warning.
+    clock_offsets : bool
+        Fit a time offset per run between the suspension computer's channels (gamma,
+        gamma_dd) and the acquisition clock (default). The sync line aligns the clocks
+        to about 0.1 ms; the roll-coupling derivatives C_pd and C_gd are precise enough
+        that such an offset moves them by one to two sigma, so it is estimated, with
+        the alignment's own uncertainty as prior (:func:`clock_offset_sigma`), and its
+        uncertainty enters theirs. The values are in ``extra["per_run"]``
+        (``clock_offset_s``, ``clock_offset_stderr_s``).
     """
 
     def __init__(self, params: Any = None, *, outputs: Sequence[str] = ("phi", "gamma"),
                  refine_static: bool = True, n_refine: int | None = None, propagate_tables: bool = True,
                  bootstrap: int = 0, seed: int = 0, max_nfev: int = 100, effects: Any = None,
                  start: str = "equation_error", horizons: Sequence[float] = (0.5, 1.0),
-                 divergence: bool = True, starts: int = 2):
+                 divergence: bool = True, starts: int = 2, executor: Any = None, clock_offsets: bool = True):
         unknown = set(outputs) - set(OUTPUT_COLUMNS)
         if unknown:
             raise ValueError(f"unknown output(s) {sorted(unknown)}; choose from {sorted(OUTPUT_COLUMNS)}")
@@ -525,6 +640,7 @@ class FreeFit:
         self.n_refine = n_refine
         self.propagate_tables = propagate_tables
         self.bootstrap = bootstrap
+        self.executor = executor
         self.seed = seed
         self.max_nfev = max_nfev
         self.effects = effects
@@ -532,6 +648,7 @@ class FreeFit:
             raise ValueError("start must be 'equation_error' or 'generic'")
         self.start = start
         self.divergence = divergence
+        self.clock_offsets = bool(clock_offsets)
         self.starts = max(1, int(starts))
         self.horizons = tuple(horizons) if horizons and horizons[-1] >= 1.0 else (*tuple(horizons or ()), 1.0)
 
@@ -577,22 +694,24 @@ class FreeFit:
         names = tuple(PACKED_NAMES[i] for i in vary)
         n_z = (len(modes) if self.n_refine is None else min(self.n_refine, len(modes))) if self.refine_static else 0
         eff = _effects_array(self.effects)
-        prob = _Problem(data, tables, theta, vary, self.outputs, modes, n_z, eff)
+        prob = _Problem(data, tables, theta, vary, self.outputs, modes, n_z, eff, self.clock_offsets)
+        n_s = prob.n_s
 
-        lo = [P[n].min for n in names] + [-np.inf] * (_NX * len(data)) + [-np.inf] * n_z
-        hi = [P[n].max for n in names] + [np.inf] * (_NX * len(data)) + [np.inf] * n_z
-        x0 = np.concatenate([[P[n].value for n in names], np.concatenate([d.x0 for d in data]), np.zeros(n_z)])
+        lo = [P[n].min for n in names] + [-np.inf] * (_NX * len(data)) + [-np.inf] * (n_z + n_s)
+        hi = [P[n].max for n in names] + [np.inf] * (_NX * len(data)) + [np.inf] * (n_z + n_s)
+        x0 = np.concatenate([[P[n].value for n in names], np.concatenate([d.x0 for d in data]),
+                             np.zeros(n_z + n_s)])
         scale = np.concatenate([[max(abs(P[n].value), _SCALE.get(n, 1e-3)) for n in names],
-                                np.tile(_NUISANCE_SCALE, len(data)), np.ones(n_z)])
+                                np.tile(_NUISANCE_SCALE, len(data)), np.ones(n_z), np.full(n_s, 1e-4)])
         steps = np.concatenate([1e-4 * scale[: len(names)], np.tile([1e-5, 1e-5, 1e-4, 1e-4], len(data)),
-                                np.full(n_z, 1e-2)])
+                                np.full(n_z, 1e-2), np.full(n_s, 1e-6)])
         x0 = np.clip(x0, np.asarray(lo, float) + 1e-12 * scale, np.asarray(hi, float) - 1e-12 * scale)
         # Divergent motion makes the output-error cost multimodal: fit the first part of
         # each run first (where the model cannot yet run away), then the whole of it; with
         # several starts, keep the lowest minimum and remember the others.
         nfev = 0
         heads = {frac: prob if frac >= 1.0 else _Problem([d.head(frac) for d in data], tables, theta, vary,
-                                                         self.outputs, modes, n_z, eff)
+                                                         self.outputs, modes, n_z, eff, self.clock_offsets)
                  for frac in self.horizons}
         found = []
         for xs in self._starts(x0, names, P, scale, lo, hi):
@@ -620,11 +739,8 @@ class FreeFit:
         w = prob.w
         sens_w = [s * wr[:, :, None] for s, wr in zip(prob.per_run(S), prob.per_run(w))]
         res_w = [r * wr for r, wr in zip(prob.per_run(resid), prob.per_run(w))]
-        prior = np.zeros((prob.n_x, prob.n_x))
-        if n_z:
-            iz = np.arange(prob.n_x - n_z, prob.n_x)
-            prior[iz, iz] = 1.0
-        crb = cramer_rao(sens_w, res_w, np.ones(prob.no), prior_information=prior if n_z else None)
+        prior = prob.prior_information()
+        crb = cramer_rao(sens_w, res_w, np.ones(prob.no), prior_information=prior if n_z or n_s else None)
         g = np.arange(len(names))
         cov_crb = crb.cov[np.ix_(g, g)]
         cov_white = crb.cov_white[np.ix_(g, g)]
@@ -681,7 +797,14 @@ class FreeFit:
         theta_hat[vary] = x[: len(names)]
         fitted = ModelParams(**{n: float(v) for n, v in zip(PACKED_NAMES, theta_hat)})
         ic = x[len(names): len(names) + _NX * len(data)].reshape(len(data), _NX)
-        z = x[len(x) - n_z:] if n_z else np.zeros(0)
+        z = x[prob.i_z: prob.i_s]
+        shifts = prob.clock_shifts(x)
+        shift_sd = np.sqrt(np.clip(np.diag(crb.cov)[prob.i_s: prob.i_s + n_s], 0.0, None))
+        big = [f"{d.run_id} ({1e3 * shifts[r]:+.2f} ms)" for r, d in enumerate(data)
+               if n_s and abs(shifts[r]) > 0.5 * float(d.t[1] - d.t[0]) and abs(shifts[r]) > 3 * shift_sd[r]]
+        if big:
+            warns.append("the suspension channels (gamma, gamma_dd) lag or lead the acquisition clock by more "
+                         "than half a sample in " + ", ".join(big) + ": check the sync-line alignment")
 
         params: dict[str, Estimate] = {}
         for j, n in enumerate(names):
@@ -705,6 +828,8 @@ class FreeFit:
                 {"run_id": d.run_id, "file": d.path, "t_release": d.t0, "n_samples": int(d.t.size),
                  "phi0": float(ic[r, 0]), "gamma0": float(ic[r, 1]), "phi_d0": float(ic[r, 2]),
                  "gamma_d0": float(ic[r, 3]),
+                 "clock_offset_s": float(shifts[r]) if n_s else None,
+                 "clock_offset_stderr_s": float(shift_sd[r]) if n_s else None,
                  "rms": {k: float(np.sqrt(np.mean(rr[:, i] ** 2))) for i, k in enumerate(self.outputs)}}
                 for r, (d, rr) in enumerate(zip(data, prob.per_run(resid)))
             ],
@@ -747,7 +872,7 @@ class FreeFit:
                 except ValueError:
                     eq = None
                 if eq is not None:
-                    idx = np.concatenate([g, np.arange(prob.n_x - n_z, prob.n_x)])
+                    idx = np.concatenate([g, np.arange(prob.i_z, prob.i_s)])
                     Cj = crb.cov[np.ix_(idx, idx)]
                     w_, V_ = np.linalg.eigh(0.5 * (Cj + Cj.T))
                     Lj = V_ * np.sqrt(np.clip(w_, 0.0, None))
@@ -789,34 +914,53 @@ class FreeFit:
             yield np.clip(xr, np.asarray(lo, float) + 1e-12 * scale, np.asarray(hi, float) - 1e-12 * scale)
 
     def _bootstrap(self, prob: _Problem, x: np.ndarray, lo, hi, scale, steps, n_g: int):
-        """Refit on runs drawn with replacement; returns the std of the global parameters."""
-        from scipy.optimize import least_squares
+        """Refit on runs drawn with replacement; returns the std of the global parameters.
 
+        The resamples are drawn here, in order, and the refits (independent, each
+        deterministic) go through ``self.executor`` (default: the builtin ``map``), so
+        serial and parallel runs give the same draws."""
         rng = np.random.default_rng(self.seed)
         n = prob.n_runs
-        draws = []
-        nfail = 0
+        # the refits need the fitted channels only: leave the balance channels behind
+        # (less to send to worker processes)
+        light = [replace(d, eq={}) for d in prob.data]
+        tasks = []
         for _ in range(self.bootstrap):
             idx = rng.integers(0, n, n)
-            data = [prob.data[i] for i in idx]
-            bp = _Problem(data, prob.tables, prob.theta0, prob.vary, self.outputs, prob.modes, prob.n_z, prob.eff)
             ic = x[n_g: n_g + _NX * n].reshape(n, _NX)[idx].ravel()
-            xb = np.concatenate([x[:n_g], ic, x[n_g + _NX * n:]])
+            # z as fitted; each run keeps its own clock offset
+            xb = np.concatenate([x[:n_g], ic, x[prob.i_z: prob.i_s], prob.clock_shifts(x)[idx]])
             nuis_lo = [-np.inf] * (_NX * n)
             lo_b = list(lo[:n_g]) + nuis_lo + list(lo[n_g + _NX * n:])
             hi_b = list(hi[:n_g]) + [np.inf] * (_NX * n) + list(hi[n_g + _NX * n:])
             sc = np.concatenate([scale[:n_g], np.tile(_NUISANCE_SCALE, n), scale[n_g + _NX * n:]])
             st = np.concatenate([steps[:n_g], np.tile([1e-5, 1e-5, 1e-4, 1e-4], n), steps[n_g + _NX * n:]])
-            try:
-                s = least_squares(bp.residual, xb, jac=lambda v: bp.jac(v, st), bounds=(lo_b, hi_b), x_scale=sc,
-                                  method="trf", max_nfev=30, ftol=1e-8, xtol=1e-8)
-                if s.status <= 0:
-                    nfail += 1
-                draws.append(s.x[:n_g])
-            except (ValueError, np.linalg.LinAlgError):
-                nfail += 1
+            tasks.append((idx, xb, lo_b, hi_b, sc, st))
+        # what every refit shares is one object, so a parallel map sends it to each
+        # worker once (true tables can be 100 MB) instead of with every task
+        shared = (light, prob.tables, prob.theta0, prob.vary, self.outputs, prob.modes, prob.n_z, prob.eff,
+                  n_g, bool(prob.n_s))
+        results = list((self.executor or map)(_bootstrap_refit, itertools.repeat(shared, len(tasks)), tasks))
+        draws = [r for r, ok in results if r is not None]
+        nfail = sum(not ok for _, ok in results)
         D = np.array(draws)
         return (D.std(axis=0, ddof=1) if len(D) > 1 else np.full(n_g, np.nan)), nfail
+
+
+def _bootstrap_refit(shared: tuple, task: tuple) -> tuple[np.ndarray | None, bool]:
+    """One bootstrap refit (module level, so worker processes can run it): returns the
+    global parameters (None if the refit raised) and whether it converged."""
+    from scipy.optimize import least_squares
+
+    runs, tables, theta0, vary, outputs, modes, n_z, eff, n_g, clock = shared
+    idx, xb, lo_b, hi_b, sc, st = task
+    bp = _Problem([runs[i] for i in idx], tables, theta0, vary, outputs, modes, n_z, eff, clock)
+    try:
+        s = least_squares(bp.residual, xb, jac=lambda v: bp.jac(v, st), bounds=(lo_b, hi_b), x_scale=sc,
+                          method="trf", max_nfev=30, ftol=1e-8, xtol=1e-8)
+    except (ValueError, np.linalg.LinAlgError):
+        return None, False
+    return s.x[:n_g], bool(s.status > 0)
 
 
 def _relevant_modes(modes: Sequence[Any], data: Sequence[FreeRunData]) -> tuple[Any, ...]:

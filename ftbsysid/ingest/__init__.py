@@ -3,6 +3,7 @@
 Public API::
 
     load(path, tare=None) -> Run
+    iter_chunks(path, seconds=60.0, tare=None) -> Iterator[DataFrame]   (long runs)
     load_campaign(folder) -> Campaign
     inspect_run(run) -> dict;  format_inspect(dict) -> str
 
@@ -12,16 +13,17 @@ C_l, C_n, cmu, cmu_right, cmu_left, cmu_command, Fx, Fy, Fz, Mx, My, Mz, motor_t
 hold`` (SI, radians, acquisition clock).
 """
 
-from .clocks import ClockAlignment, align
+from .clocks import ClockAlignment, align, align_transitions
 from .errors import BadRunFile, ClockSyncError, IngestWarning
 from .reader import read_raw
 from .run import (COLUMNS, Campaign, Run, RunMeta, format_inspect, format_inspect_doc, inspect_path,
-                  inspect_run, load, load_campaign)
+                  inspect_run, iter_chunks, load, load_campaign)
 from .segment import Event, Hold
 from .units import Tare, rig_tare
 
 __all__ = [
-    "load", "load_campaign", "Run", "RunMeta", "Campaign", "Hold", "Event",
+    "load", "load_campaign", "iter_chunks", "Run", "RunMeta", "Campaign", "Hold", "Event",
     "ClockAlignment", "Tare", "BadRunFile", "ClockSyncError", "IngestWarning",
-    "inspect_run", "format_inspect", "inspect_path", "format_inspect_doc", "COLUMNS", "align", "read_raw", "rig_tare",
+    "inspect_run", "format_inspect", "inspect_path", "format_inspect_doc", "COLUMNS", "align", "align_transitions", "read_raw",
+    "rig_tare",
 ]

@@ -10,7 +10,8 @@ period), with its polarity (rising/falling). The clock model is affine,
 and is found in three steps:
 
 1. **Coarse offset (voting).** A chunk of ~64 consecutive transitions of the other
-   computer is compared with *all* acquisition transitions of the same polarity: every
+   computer is compared with every acquisition transition of the same polarity within
+   ``MAX_OFFSET_S`` (600 s) of it: every
    pair gives a candidate offset, and the candidate that is confirmed by the most chunk
    transitions (within a tolerance of about a sample period) wins. Because the intervals
    are pseudo-random, a wrong offset collects only a few chance coincidences; the winner
@@ -41,6 +42,8 @@ import numpy as np
 from .errors import ClockSyncError
 
 MIN_TRANSITIONS = 10
+#: Largest clock offset searched for [s] (the format promises "up to a few seconds").
+MAX_OFFSET_S = 600.0
 _CHUNK = 64
 _SEPARATION_S = 0.020  # two same-polarity transitions are at least 2 x 10 ms apart
 
@@ -59,6 +62,14 @@ class ClockAlignment:
         RMS and largest absolute residual of the matched transitions [s].
     n_matched : int
         Number of transitions paired and used in the fit.
+    center_s : float
+        Other-clock time about which the uncertainty is given (the centre of the
+        matched transitions) [s].
+    stderr_center_s : float
+        Standard error of the mapped time at ``center_s`` [s] (the residual rms as the
+        timing noise of one transition pair, the drift prior included).
+    stderr_drift_ppm : float
+        Standard error of the drift [ppm].
     """
 
     offset_s: float
@@ -66,10 +77,24 @@ class ClockAlignment:
     residual_rms_s: float
     residual_max_s: float
     n_matched: int
+    center_s: float = 0.0
+    stderr_center_s: float = float("nan")
+    stderr_drift_ppm: float = float("nan")
 
     def to_acq(self, t_other: np.ndarray) -> np.ndarray:
         """Map other-clock times [s] onto the acquisition clock [s]."""
         return self.offset_s + (1.0 + self.drift_ppm * 1e-6) * np.asarray(t_other, float)
+
+    def stderr_at(self, t_acq: float | np.ndarray) -> float | np.ndarray:
+        """Standard error of the map at acquisition times ``t_acq`` [s].
+
+        The offset at the centre and the drift are independent in a fit centred
+        there, so ``var = se_c^2 + (se_k (t - t_c))^2``. NaN for an alignment read
+        back without its uncertainty.
+        """
+        dt = np.asarray(t_acq, float) - self.to_acq(self.center_s)
+        out = np.sqrt(self.stderr_center_s ** 2 + (self.stderr_drift_ppm * 1e-6 * dt) ** 2)
+        return float(out) if out.ndim == 0 else out
 
     def to_dict(self) -> dict[str, float | int]:
         return {k: (int(v) if k == "n_matched" else float(v)) for k, v in asdict(self).items()}
@@ -114,6 +139,10 @@ def _coarse(ta: np.ndarray, ra: np.ndarray, tb: np.ndarray, rb: np.ndarray, tol:
         for pol in (True, False):
             sel_b = tb[i0:i0 + m][rb[i0:i0 + m] == pol]
             a = ta[ra == pol]
+            if sel_b.size:
+                # Offsets beyond MAX_OFFSET_S are not considered: it keeps the vote's
+                # memory bounded on long runs (the format promises a few seconds).
+                a = a[(a >= sel_b[0] - MAX_OFFSET_S) & (a <= sel_b[-1] + MAX_OFFSET_S)]
             if sel_b.size and a.size:
                 cand.append((a[None, :] - sel_b[:, None]).ravel())
         if not cand:
@@ -175,6 +204,16 @@ def _pair(ta, ra, tb, rb, off, k, tol):
 DRIFT_PRIOR_PPM = 100.0
 
 
+def _uncertainty(xb: np.ndarray, sigma_t: float) -> tuple[float, float]:
+    """Standard errors of the map at the mean of ``xb`` [s] and of the rate [-] of
+    :func:`_fit`'s least squares, with timing noise ``sigma_t`` per transition pair and
+    the drift prior. Centred at the mean the normal matrix is diagonal:
+    ``n / sigma_t^2`` and ``sum((xb - mean)^2) / sigma_t^2 + 1 / sk^2``."""
+    d = np.asarray(xb, float) - float(np.mean(xb))
+    sk = DRIFT_PRIOR_PPM * 1e-6
+    return float(sigma_t / np.sqrt(d.size)), float(1.0 / np.sqrt((d * d).sum() / sigma_t ** 2 + 1.0 / sk ** 2))
+
+
 def _fit(xa: np.ndarray, xb: np.ndarray, b0: float, sigma_t: float) -> tuple[float, float]:
     """Least squares xa = off + k * xb, centred at b0 for conditioning.
 
@@ -192,6 +231,44 @@ def _fit(xa: np.ndarray, xb: np.ndarray, b0: float, sigma_t: float) -> tuple[flo
     y = np.concatenate([xa * w, [1.0 / sk]])
     c, *_ = np.linalg.lstsq(A, y, rcond=None)
     return float(c[0] - c[1] * b0), float(c[1])
+
+
+#: Consecutive unmatched acquisition transitions that mean a clock jump (with the other
+#: side's transitions unmatched there too): a sporadic glitch never makes four in a row.
+JUMP_RUN = 4
+
+
+def _runs(flag: np.ndarray) -> list[tuple[int, int]]:
+    """(start, end) index pairs of the runs of True in flag."""
+    d = np.diff(np.concatenate([[0], flag.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+def _check_no_jump(ta: np.ndarray, tb_acq: np.ndarray, ia: np.ndarray, ib: np.ndarray,
+                   lo: float, hi: float, path: str, field: str) -> None:
+    """Refuse a clock that steps during the run.
+
+    With the right affine map the unmatched transitions are sporadic. A run of at least
+    JUMP_RUN consecutive unmatched acquisition transitions, with at least two unmatched
+    transitions of the other computer in the same span, means one of the clocks jumped
+    (its data from there on would be put at the wrong time). Dropped samples on one side
+    leave the other side's transitions unmatched, but not both sides'."""
+    ua = np.ones(ta.size, bool)
+    ua[ia] = False
+    ua &= (ta >= lo) & (ta <= hi)
+    ub = np.ones(tb_acq.size, bool)
+    ub[ib] = False
+    ub &= (tb_acq >= lo) & (tb_acq <= hi)
+    tbu = np.sort(tb_acq[ub])
+    for a, z in _runs(ua):
+        if z - a < JUMP_RUN:
+            continue
+        t0, t1 = ta[a], ta[z - 1]
+        nb = int(np.searchsorted(tbu, t1, "right") - np.searchsorted(tbu, t0, "left"))
+        if nb >= 2:
+            raise ClockSyncError(path, field, f"the clocks stop matching at t = {t0:.4f} s "
+                                 f"(acquisition clock): {z - a} consecutive sync transitions "
+                                 f"to {t1:.4f} s find no partner; a clock jumped")
 
 
 def align(t_acq: np.ndarray, sync_acq: np.ndarray, t_other: np.ndarray,
@@ -220,13 +297,20 @@ def align(t_acq: np.ndarray, sync_acq: np.ndarray, t_other: np.ndarray,
     """
     ta, ra = transitions(t_acq, sync_acq)
     tb, rb = transitions(t_other, sync_other)
+    return align_transitions(ta, ra, tb, rb, float(np.median(np.diff(t_acq))),
+                             float(np.median(np.diff(t_other))), path=path, field=field)
+
+
+def align_transitions(ta: np.ndarray, ra: np.ndarray, tb: np.ndarray, rb: np.ndarray,
+                      dt_a: float, dt_b: float, *, path: str = "<memory>",
+                      field: str = "/other/sync") -> ClockAlignment:
+    """:func:`align` from the transitions (:func:`transitions`) and the median sample
+    intervals [s] of both lines: what a chunked read of a long run keeps."""
     for name, tt in (("/daq/sync", ta), (field, tb)):
         if tt.size < MIN_TRANSITIONS:
             what = "stuck line: no transitions" if tt.size == 0 else f"only {tt.size} transitions"
             raise ClockSyncError(path, name, f"{what}; at least {MIN_TRANSITIONS} are needed "
                                  "to match clocks")
-    dt_a = float(np.median(np.diff(t_acq)))
-    dt_b = float(np.median(np.diff(t_other)))
     dt_slow = max(dt_a, dt_b)
     sig_t = float(np.sqrt((dt_a**2 + dt_b**2) / 12.0))
     tol_c = dt_a / 2 + dt_b / 2 + 0.5e-3
@@ -270,6 +354,7 @@ def align(t_acq: np.ndarray, sync_acq: np.ndarray, t_other: np.ndarray,
         raise ClockSyncError(path, field, f"no consistent match: only {n} transitions paired "
                              f"of {na} (acquisition) and {nb} ({field}) in the common "
                              "interval")
+    _check_no_jump(ta, tb_acq, ia, ib, lo, hi, path, field)
     res = ta[ia] - (off + k * tb[ib])
     rms = float(np.sqrt(np.mean(res**2)))
     mx = float(np.max(np.abs(res)))
@@ -278,5 +363,8 @@ def align(t_acq: np.ndarray, sync_acq: np.ndarray, t_other: np.ndarray,
         raise ClockSyncError(path, field, f"residual too large: rms {rms * 1e3:.3g} ms, max "
                              f"{mx * 1e3:.3g} ms for a slower sample period of "
                              f"{dt_slow * 1e3:.3g} ms (drift {drift_ppm:.1f} ppm)")
+    t_c = float(np.mean(tb[ib]))
+    se_c, se_k = _uncertainty(tb[ib], max(rms, 1e-9))
     return ClockAlignment(offset_s=off, drift_ppm=drift_ppm, residual_rms_s=rms,
-                          residual_max_s=mx, n_matched=n)
+                          residual_max_s=mx, n_matched=n, center_s=t_c,
+                          stderr_center_s=se_c, stderr_drift_ppm=se_k * 1e6)

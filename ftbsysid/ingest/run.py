@@ -37,7 +37,7 @@ import math
 import os
 import warnings
 from dataclasses import dataclass, field
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 import pandas as pd
@@ -45,11 +45,12 @@ import pandas as pd
 from ftbsysid._util import jsonable
 
 from . import segment as seg
-from .clocks import ClockAlignment, align
+from .clocks import ClockAlignment
 from .errors import BadRunFile, IngestWarning
-from .reader import RawRun, read_raw
+from .clocks import align_transitions
+from .reader import RunHeader, open_run
 from .segment import Event, Hold
-from .units import Converted, Tare, aero_loads, convert, rig_tare
+from .units import CHUNK, CONVERTED, Tare, aero_loads, convert_slice, plan, rig_tare
 
 COLUMNS: tuple[str, ...] = (
     "t", "phi", "gamma", "phi_d", "gamma_d", "phi_dd", "gamma_dd", "M_phi", "M_gamma",
@@ -95,6 +96,11 @@ class RunMeta:
     balance_hold_loads : tuple
         Per hold, mean zeroed loads at the balance centre before the tare
         (Fx, Fy, Fz [N], Mx, My, Mz [N m]); what a :class:`Tare` is built from.
+    masked : dict
+        ADC channel (``/daq/balance[Mz]``, ``/daq/pot_phi``, ``/suspension/pot_gamma``,
+        ``/suspension/accel[0]`` ...) -> ``{"reason", "n", "limit_low", "limit_high",
+        "t_first", "t_last"}`` for every channel clipped at an ADC limit: those samples
+        are NaN in ``data`` and so is every column computed from them.
     """
 
     path: str
@@ -112,6 +118,7 @@ class RunMeta:
     warnings: tuple[str, ...]
     rates_hz: dict[str, float] = field(default_factory=dict)
     balance_hold_loads: tuple[tuple[float, ...], ...] = ()
+    masked: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def event(self, label: str) -> float | None:
         """Time of the first event with this label [s], or None."""
@@ -131,6 +138,7 @@ class RunMeta:
             "holds": [h.to_dict() for h in self.holds],
             "clocks": {k: v.to_dict() for k, v in self.clocks.items()},
             "tare": self.tare, "warnings": list(self.warnings), "rates_hz": self.rates_hz,
+            "masked": self.masked,
         })
 
 
@@ -308,14 +316,16 @@ class Campaign:
 
 @dataclass(frozen=True, eq=False)
 class _Prepared:
-    raw: RawRun
+    raw: RunHeader
     clocks: dict[str, ClockAlignment]
-    conv: Converted
+    cols: dict[str, np.ndarray]
+    balance: np.ndarray  # (N, 6) zeroed loads at the balance centre, before tare
     holds: tuple[Hold, ...]
     events: tuple[Event, ...]
     rig: dict[str, Any]
     hold_loads: tuple[tuple[float, ...], ...]
     warnings: tuple[str, ...]
+    masked: dict[str, dict[str, Any]]
 
 
 def _si_rig(rig: dict[str, Any]) -> dict[str, Any]:
@@ -328,7 +338,19 @@ def _si_rig(rig: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _events(raw: RawRun, cols: dict[str, np.ndarray], rig: dict[str, Any],
+def _bridged(x: np.ndarray) -> np.ndarray:
+    """x with masked (NaN) samples bridged linearly: event detection looks for edges and
+    onsets, which a few masked samples must not hide or fake."""
+    bad = ~np.isfinite(x)
+    if not bad.any() or bad.all():
+        return np.where(bad, 0.0, x) if bad.all() else x
+    i = np.arange(x.size)
+    out = x.copy()
+    out[bad] = np.interp(i[bad], i[~bad], x[~bad])
+    return out
+
+
+def _events(raw: RunHeader, cols: dict[str, np.ndarray], rig: dict[str, Any],
             warn: list[str]) -> tuple[Event, ...]:
     t = cols["t"]
     given = [Event(lab, ti, "given") for lab, ti in (raw.events or ())]
@@ -338,22 +360,24 @@ def _events(raw: RawRun, cols: dict[str, np.ndarray], rig: dict[str, Any],
                   f"the data ({t[0]:.4f}..{t[-1]:.4f} s)")
     have = {e.label for e in given}
     out = list(given)
+    c = {k: _bridged(cols[k]) for k in ("phi", "gamma", "gamma_dd", "phi_d", "gamma_d",
+                                        "cmu_command")}
     if raw.kind in ("free", "closed_loop"):
         tr = next((e.t for e in given if e.label == "release"), None)
         if tr is None:
-            tr = seg.detect_release(t, cols["phi"], cols["gamma"], cols["gamma_dd"])
+            tr = seg.detect_release(t, c["phi"], c["gamma"], c["gamma_dd"])
             if tr is None:
                 raise BadRunFile(raw.path, "/events", f"{raw.kind} run without a 'release' "
                                  "event, and the data show no motion")
             out.append(Event("release", tr, "detected"))
         if "stop" not in have:
-            ts = seg.detect_stop(t, cols["phi"], cols["gamma"], cols["phi_d"], cols["gamma_d"],
+            ts = seg.detect_stop(t, c["phi"], c["gamma"], c["phi_d"], c["gamma_d"],
                                  rig["phi_limit"], rig["gamma_limit"], tr,
                                  allow_arrest=not given)
             if ts is not None:
                 out.append(Event("stop", ts, "detected"))
     if raw.kind == "step" and "step" not in have:
-        ts = seg.detect_step(t, cols["cmu_command"])
+        ts = seg.detect_step(t, c["cmu_command"])
         if ts is None:
             _warn(warn, raw.path, "/blowing/command", "step run without a step event and the "
                   "command never changes")
@@ -368,35 +392,65 @@ def _warn(warn: list[str], path: str, fld: str, reason: str) -> None:
     warnings.warn(msg, IngestWarning, stacklevel=3)
 
 
-def _prepare(path: "str | os.PathLike[str]") -> _Prepared:
-    raw = read_raw(path)
-    warn = list(raw.warnings)
-    clocks = {
-        name: align(raw.daq.t, raw.daq.sync, getattr(raw, name).t, getattr(raw, name).sync,
-                    path=raw.path, field=f"/{name}/sync")
-        for name in ("suspension", "blowing")
-    }
-    conv = convert(raw, clocks)
-    warn += list(conv.warnings)
-    cols = conv.columns
+def _align(hdr: RunHeader) -> dict[str, ClockAlignment]:
+    d = hdr.streams["daq"]
+    return {name: align_transitions(d.trans_t, d.trans_rising, o.trans_t, o.trans_rising,
+                                    d.dt, o.dt, path=hdr.path, field=f"/{name}/sync")
+            for name, o in ((n, hdr.streams[n]) for n in ("suspension", "blowing"))}
+
+
+def _masked_summary(hdr: RunHeader, found: dict[str, dict[str, Any]],
+                    warn: list[str]) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for name in ("daq", "suspension"):
+        for lab, c in hdr.streams[name].clip.items():
+            f = found.get(lab, {})
+            t0, t1 = f.get("t_first"), f.get("t_last")
+            out[lab] = {"reason": "clipped at the ADC limit", "n": int(c["n"]),
+                        "limit_low": c["lo"], "limit_high": c["hi"],
+                        "t_first": t0, "t_last": t1}
+            lims = " and ".join(f"{v:+.6g} V" for v in (c["lo"], c["hi"]) if v is not None)
+            span = f" (t {t0:.3f}..{t1:.3f} s)" if t0 is not None else " (outside the kept interval)"
+            _warn(warn, hdr.path, lab, f"{int(c['n'])} samples at the ADC limit {lims}{span}: "
+                  "clipped; masked (NaN) with every column computed from them")
+    return out
+
+
+def _prepare(path: "str | os.PathLike[str]", chunk: int = CHUNK) -> _Prepared:
+    with open_run(path) as (h, raw, _c):
+        warn = list(raw.warnings)
+        clocks = _align(raw)
+        p = plan(h, raw, clocks, warn)
+        n = p.k1 - p.k0
+        cols = {k: np.empty(n) for k in CONVERTED}
+        balance = np.empty((n, 6))
+        found: dict[str, dict[str, Any]] = {}
+        for a, b in p.slices(chunk):
+            part, L = convert_slice(h, raw, clocks, p, a, b, found)
+            for k, v in part.items():
+                cols[k][a - p.k0:b - p.k0] = v
+            balance[a - p.k0:b - p.k0] = L
+    masked = _masked_summary(raw, found, warn)
     rig = _si_rig(raw.rig)
     holds = seg.make_holds(raw.setpoints, cols["t"], cols["phi"], cols["gamma"])
     loads = []
-    for h in holds:
-        a, b = seg.hold_window(h.t_start, h.t_end)
+    for hd in holds:
+        a, b = seg.hold_window(hd.t_start, hd.t_end)
         m = (cols["t"] >= a) & (cols["t"] <= b)
-        if not m.any():
-            _warn(warn, raw.path, "/setpoints/t_start", f"hold at {h.t_start:.3f}..{h.t_end:.3f}"
-                  " s has no data")
+        ok = m & np.all(np.isfinite(balance), axis=1)
+        if not ok.any():
+            _warn(warn, raw.path, "/setpoints/t_start", f"hold at {hd.t_start:.3f}..{hd.t_end:.3f}"
+                  " s has no " + ("usable " if m.any() else "") + "data")
             loads.append(tuple([float("nan")] * 6))
         else:
-            loads.append(tuple(float(x) for x in conv.balance[m].mean(axis=0)))
+            loads.append(tuple(float(x) for x in balance[ok].mean(axis=0)))
     events = _events(raw, cols, rig, warn)
-    return _Prepared(raw, clocks, conv, holds, events, rig, tuple(loads), tuple(warn))
+    return _Prepared(raw, clocks, cols, balance, holds, events, rig, tuple(loads), tuple(warn),
+                     masked)
 
 
 def _finish(p: _Prepared, tare: Tare | None) -> Run:
-    raw, cols = p.raw, p.conv.columns
+    raw, cols = p.raw, p.cols
     warn = list(p.warnings)
     alpha = math.radians(raw.alpha_deg)
     if tare is not None and abs(tare.alpha - alpha) > ALPHA_MATCH:
@@ -404,25 +458,79 @@ def _finish(p: _Prepared, tare: Tare | None) -> Run:
               f"{math.degrees(tare.alpha):.2f} deg, this run is at {raw.alpha_deg:.2f} deg: "
               "using the rig-constant tare")
         tare = None
-    if tare is None:
-        tare6 = rig_tare(cols["phi"], alpha, p.rig)
-        src = "rig constants (model_mass_kg, cg_from_balance_m)"
-    else:
-        tare6 = tare(cols["phi"], cols["gamma"])
-        src = tare.describe()
-    loads = aero_loads(cols, p.conv.balance, tare6, p.rig, raw.conditions["q_Pa"])
+    n = cols["t"].size
+    loads: dict[str, np.ndarray] = {}
+    src = _tare6(tare, {k: v[:1] for k, v in cols.items()}, alpha, p.rig)[1]
+    # slice by slice: the tare and the inertial correction need (n, 3) temporaries each
+    for a in range(0, n, CHUNK):
+        sl = {k: v[a:a + CHUNK] for k, v in cols.items()}
+        part = aero_loads(sl, p.balance[a:a + CHUNK], _tare6(tare, sl, alpha, p.rig)[0], p.rig,
+                          raw.conditions["q_Pa"])
+        for k, v in part.items():
+            loads.setdefault(k, np.empty(n))[a:a + CHUNK] = v
     hold = seg.hold_index(cols["t"], p.holds)
-    data = pd.DataFrame({**cols, **loads, "hold": hold})[list(COLUMNS)]
+    allc = {**cols, **loads, "hold": hold}
+    # in COLUMNS order at once: a reindex afterwards would copy the whole frame again
+    data = pd.DataFrame({k: allc[k] for k in COLUMNS}, copy=False)
     meta = RunMeta(
         path=raw.path, run_id=raw.run_id, kind=raw.kind, started_utc=raw.started_utc,
         alpha=alpha, operator_notes=raw.operator_notes, conditions=dict(raw.conditions),
         rig=p.rig, events=p.events, holds=p.holds, clocks=dict(p.clocks), tare=src,
         warnings=tuple(warn),
-        rates_hz={"daq": raw.daq.rate_hz, "suspension": raw.suspension.rate_hz,
-                  "blowing": raw.blowing.rate_hz},
-        balance_hold_loads=p.hold_loads,
+        rates_hz={k: raw.streams[k].rate_hz for k in ("daq", "suspension", "blowing")},
+        balance_hold_loads=p.hold_loads, masked=p.masked,
     )
     return Run(meta, data)
+
+
+def _tare6(tare: Tare | None, cols: dict[str, np.ndarray], alpha: float,
+           rig: dict[str, Any]) -> tuple[np.ndarray, str]:
+    if tare is None:
+        return rig_tare(cols["phi"], alpha, rig), "rig constants (model_mass_kg, cg_from_balance_m)"
+    return tare(cols["phi"], cols["gamma"]), tare.describe()
+
+
+def iter_chunks(path: "str | os.PathLike[str]", seconds: float = 60.0,
+                tare: Tare | None = None) -> Iterator[pd.DataFrame]:
+    """Read a run slice by slice, with memory for one slice whatever the run's length.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        An ``ftb-daq`` v1 file.
+    seconds : float
+        Length of a slice [s] (of acquisition samples at the file's rate).
+    tare : Tare, optional
+        As :func:`load`; None uses the rig-constant tare.
+
+    Yields
+    ------
+    pandas.DataFrame
+        Consecutive pieces of :attr:`Run.data` (same columns and values as :func:`load`
+        would give; ``hold`` from ``/setpoints``). Events and hold statistics need the
+        whole run: use :func:`load` for them.
+
+    Raises
+    ------
+    BadRunFile
+        As :func:`load`; the file is validated before the first slice is yielded.
+    """
+    with open_run(path) as (h, raw, _c):
+        warn = list(raw.warnings)
+        clocks = _align(raw)
+        p = plan(h, raw, clocks, warn)
+        rig = _si_rig(raw.rig)
+        alpha = math.radians(raw.alpha_deg)
+        if tare is not None and abs(tare.alpha - alpha) > ALPHA_MATCH:
+            tare = None
+        holds = seg.make_holds(raw.setpoints, np.zeros(0), np.zeros(0), np.zeros(0))
+        chunk = max(16, int(round(seconds / p.dt)))
+        for a, b in p.slices(chunk):
+            cols, L = convert_slice(h, raw, clocks, p, a, b)
+            tare6, _ = _tare6(tare, cols, alpha, rig)
+            loads = aero_loads(cols, L, tare6, rig, raw.conditions["q_Pa"])
+            allc = {**cols, **loads, "hold": seg.hold_index(cols["t"], holds)}
+            yield pd.DataFrame({k: allc[k] for k in COLUMNS}, copy=False)
 
 
 def _tare_from_prepared(preps: Iterable[_Prepared]) -> Tare:
@@ -532,7 +640,7 @@ def inspect_run(run: Run) -> dict[str, Any]:
                    "phi_mean_deg": math.degrees(h.phi_mean),
                    "gamma_mean_deg": math.degrees(h.gamma_mean),
                    "cmu_right": h.cmu_right, "cmu_left": h.cmu_left} for h in m.holds],
-        "tare": m.tare, "warnings": list(m.warnings),
+        "tare": m.tare, "masked": m.masked, "warnings": list(m.warnings),
     }
     return jsonable(d)
 

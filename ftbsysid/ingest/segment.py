@@ -104,8 +104,10 @@ def make_holds(setpoints: dict[str, np.ndarray] | None, t: np.ndarray, phi: np.n
         t0, t1 = float(setpoints["t_start"][i]), float(setpoints["t_end"][i])
         a, b = hold_window(t0, t1)
         m = (t >= a) & (t <= b)
-        pm = float(np.mean(phi[m])) if m.any() else float("nan")
-        gm = float(np.mean(gamma[m])) if m.any() else float("nan")
+        # masked (clipped) samples are skipped; NaN when nothing is left
+        fp, fg = phi[m][np.isfinite(phi[m])], gamma[m][np.isfinite(gamma[m])]
+        pm = float(np.mean(fp)) if fp.size else float("nan")
+        gm = float(np.mean(fg)) if fg.size else float("nan")
         out.append(Hold(t0, t1, float(np.radians(setpoints["phi_deg"][i])),
                         float(np.radians(setpoints["gamma_deg"][i])),
                         float(setpoints["cmu_right"][i]), float(setpoints["cmu_left"][i]),

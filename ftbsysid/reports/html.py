@@ -1,146 +1,220 @@
-"""Self-contained HTML report of an identification (no network: figures inlined as PNG).
+"""Self-contained HTML report of a fit or a whole identification (no network: figures
+inlined as PNG).
 
-Every string that comes from a file (run ids, operator notes, paths) goes through
-jinja2's autoescaping: a note holding ``<script>`` shows as text.
+The page is a list of sections (:mod:`ftbsysid.reports.sections`), each built by one
+function from a result object; only the sections of what was fitted are present. Every
+string that comes from a file (run ids, operator notes, paths) goes through jinja2's
+autoescaping: a note holding ``<script>`` shows as text.
+
+>>> from ftbsysid.reports.html import write_report                 # doctest: +SKIP
+>>> write_report("day1.html", identify(camp), camp)                 # doctest: +SKIP
 """
 
 from __future__ import annotations
 
-import base64
-import io
-import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Iterable, Sequence
 
-import numpy as np
+from ftbsysid.fits.result import Provenance
+from ftbsysid.reports.sections import (
+    Section,
+    correlation_section,
+    data_quality_section,
+    divergence_section,
+    free_motion_section,
+    free_parameters_section,
+    provenance_section,
+    static_section,
+    step_section,
+    summary_section,
+)
 
-from ftbsysid.fits.result import Provenance, parameter_rows
-
-
-def _png(fig: Any) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-    return base64.b64encode(buf.getvalue()).decode("ascii")
-
-
-def _fmt(x: Any, nd: int = 3) -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return "-"
-    return f"{x:.{nd}f}" if isinstance(x, float) else str(x)
+Progress = Callable[[str], None]
 
 
-def _static_figure(db: Any) -> dict[str, str]:
-    import matplotlib
+def render_sections(title: str, sections: Iterable[Section | None], subtitle: str = "") -> str:
+    """The HTML text of a report made of ``sections`` (None entries are left out).
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    h = db.holds
-    zero = h[np.isclose(h["cmu"].to_numpy(float), 0.0, atol=5e-4) & (np.abs(h["gamma"]) < np.radians(1.0))]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    tb = db.tables
-    ph = np.linspace(tb.phi[0], tb.phi[-1], 200)
-    for ax, ch in zip(axes, ("M_phi", "M_gamma")):
-        ax.errorbar(np.degrees(zero["phi"]), zero[ch], yerr=2 * zero[f"{ch}_se"], fmt="o", ms=3, label="holds (+-2 SE)")
-        m = tb.evaluate(ph, 0.0, 0.0)[0 if ch == "M_phi" else 1]
-        ax.plot(np.degrees(ph), m, "-", label="table (GP mean)")
-        ax.set_xlabel("phi [deg]")
-        ax.set_ylabel(f"{ch} [N m]")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.suptitle("Static moments at gamma = 0 without blowing (cf. paper Fig. 5)")
-    return {"png": _png(fig), "alt": "static moments against phi", "caption": "Static roll and gamma moments against phi, C_mu = 0."}
-
-
-def _free_figure(ident: Any, campaign: Any) -> dict[str, str] | None:
-    from ftbsysid.fits.free import prepare_free_runs
-    from ftbsysid.model import initial_state, simulate
-
-    if ident.free is None:
-        return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    data = prepare_free_runs(campaign.free)
-    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
-    p, tb = ident.free.params, ident.free.tables or ident.static.tables
-    for d in data:
-        ic = ident.free.initial_conditions.get(d.run_id, tuple(d.x0))
-        x0 = initial_state(p, tb, ic[0], ic[1], ic[2], ic[3], float(d.cmu[0]))
-        tr = simulate(p, tb, d.t, d.cmu, x0)
-        for k, ax in enumerate(axes):
-            (line,) = ax.plot(d.t, np.degrees(d.y[:, k]), lw=1.5, alpha=0.6)
-            ax.plot(d.t, np.degrees(tr.phi if k == 0 else tr.gamma), "--", color=line.get_color(), lw=1)
-    axes[0].set_ylabel("phi [deg]")
-    axes[1].set_ylabel("gamma [deg]")
-    axes[1].set_xlabel("time after release [s]")
-    for ax in axes:
-        ax.grid(alpha=0.3)
-    fig.suptitle("Free motion: measured (solid) and simulated with the fitted model (dashed), cf. paper Fig. 11")
-    return {"png": _png(fig), "alt": "free motion measured and simulated", "caption": "Free runs from release to just before the stop."}
-
-
-def render_report(ident: Any, campaign: Any, *, title: str = "campaign", command: str = "") -> str:
-    """The HTML text of the report."""
+    Parameters
+    ----------
+    title : str
+        Shown in the page title and heading (escaped).
+    sections : iterable of Section or None
+    subtitle : str
+        One line under the heading (escaped).
+    """
     import jinja2
-
-    from ftbsysid import __version__
 
     env = jinja2.Environment(loader=jinja2.PackageLoader("ftbsysid", "reports/templates"),
                              autoescape=True, undefined=jinja2.StrictUndefined)
-    static_res = ident.static.to_result()
-    warnings: list[str] = list(ident.static.warnings)
-    free_rows, step_rows, div = [], [], None
-    free_status, free_rms = "", ""
-    if ident.free is not None:
-        fr = ident.free.result
-        free_rows = parameter_rows(fr)
-        warnings += list(fr.fit.warnings)
-        free_status = fr.fit.status + (" (converged)" if fr.fit.converged else " (NOT converged)")
-        free_rms = ", ".join(f"{k} {v:.3g}" for k, v in fr.fit.rms.items())
-        div = fr.divergence
-        if div:
-            warnings += list(div.get("warnings", []))
-    if ident.step is not None:
-        sr = ident.step.to_fit_result()
-        step_rows = [r for r in parameter_rows(sr) if r["name"].startswith(("tau_", "T_d"))]
-        warnings += list(sr.fit.warnings)
-    predicted = bool(div and div.get("predicted"))
-    verdict = div["summary"] if div else "no free runs to check"
-    figures = [_static_figure(ident.static)]
-    ff = _free_figure(ident, campaign)
-    if ff:
-        figures.append(ff)
-    runs = []
-    for r in campaign.runs:
-        c = r.meta.clocks
-        clock = " / ".join(f"{c[k].residual_rms_s * 1e3:.2f}" for k in ("suspension", "blowing") if k in c)
-        runs.append({
-            "run_id": r.run_id, "kind": r.kind, "duration": f"{r.duration:.2f}", "clock": clock,
-            "events": ", ".join(f"{e.label} ({e.source})" for e in r.meta.events) or "-",
-            "tare": r.meta.tare, "notes": r.meta.operator_notes or "",
-        })
-    prov = ident.free.result.provenance if ident.free is not None else Provenance.collect([r.meta.path for r in campaign.runs])
+    return env.get_template("report.html.j2").render(
+        title=title, subtitle=subtitle, sections=[s for s in sections if s is not None])
+
+
+def _kinds(runs: Sequence[Any]) -> str:
     kinds: dict[str, int] = {}
-    for r in campaign.runs:
+    for r in runs:
         kinds[r.kind] = kinds.get(r.kind, 0) + 1
-    return env.get_template("summary.html.j2").render(
-        title=title, n_runs=len(campaign.runs), kinds=", ".join(f"{n} {k}" for k, n in sorted(kinds.items())),
-        version=__version__, created=prov.created_utc, predicted=predicted, verdict=verdict,
-        warnings=warnings, free_rows=free_rows, free_status=free_status, free_rms=free_rms,
-        step_rows=step_rows, static_rows=parameter_rows(static_res), figures=figures, divergence=div,
-        fmt=_fmt, runs=runs, bad=[why for _, why in campaign.bad], command=command or prov.command,
-        inputs=[(p, h) for p, h in prov.inputs],
-    )
+    return ", ".join(f"{n} {k}" for k, n in sorted(kinds.items()))
+
+
+def _subtitle(runs: Sequence[Any], prov: Provenance) -> str:
+    return f"{len(runs)} runs ({_kinds(runs)}); generated by ftbsysid {prov.version} on {prov.created_utc}."
+
+
+def _step_summary(step: Any) -> tuple[str, list[str]]:
+    r = step.to_fit_result()
+    taus = [f"{n} = {1e3 * e.value:.1f} +- {1e3 * (e.stderr or 0):.1f} ms" for n, e in r.parameters.items()
+            if n.startswith(("tau_", "T_d"))]
+    return (f"blowing lags from {r.fit.n_runs} step run(s) ({', '.join(taus)})", list(r.fit.warnings))
+
+
+def _free_summary(free: Any) -> tuple[str, list[str], str | None, bool | None]:
+    fr = free.result
+    warns = list(fr.fit.warnings)
+    div = fr.divergence
+    if div:
+        warns += list(div.get("warnings", []))
+    conv = "converged" if fr.fit.converged else "NOT converged"
+    what = f"free-motion derivatives and lags ({', '.join(fr.correlation_names)}) from {fr.fit.n_runs} free run(s), {conv}"
+    verdict = f"Does the fitted model predict the free divergence? {div['summary']}" if div else None
+    return what, warns, verdict, (bool(div.get("predicted")) if div else None)
+
+
+def identification_sections(ident: Any, campaign: Any, *, command: str = "",
+                            progress: Progress | None = None) -> list[Section | None]:
+    """The sections of a whole identification (``ftbsysid report``, ``demo``)."""
+    say = progress or (lambda _m: None)
+    fitted: list[str] = []
+    warns: list[str] = list(ident.static.warnings)
+    verdict, ok = "no free runs to check", None
+    fitted.append(f"static database from {len(campaign.static)} static run(s)")
+    if ident.step is not None:
+        w, sw = _step_summary(ident.step)
+        fitted.append(w)
+        warns += sw
+    if ident.free is not None:
+        w, fw, verdict_f, ok = _free_summary(ident.free)
+        fitted.append(w)
+        warns += fw
+        verdict = verdict_f or verdict
+    secs: list[Section | None] = [summary_section(fitted, verdict, ok, warns)]
+    if ident.free is not None:
+        secs.append(free_parameters_section(ident.free))
+        secs.append(correlation_section(ident.free.result, "free-motion fit", "free"))
+    if ident.step is not None:
+        say("report: step responses")
+        secs.append(step_section(ident.step, campaign.step))
+    say("report: static curves")
+    secs.append(static_section(ident.static))
+    if ident.free is not None:
+        say("report: free motion")
+        secs.append(free_motion_section(ident.free, campaign.free, ident.static.tables))
+        secs.append(divergence_section(ident.free.result.divergence))
+    secs.append(data_quality_section(campaign.runs, campaign.bad))
+    prov = ident.free.result.provenance if ident.free is not None else \
+        Provenance.collect([r.meta.path for r in campaign.runs])
+    secs.append(provenance_section(prov, command))
+    return secs
+
+
+def render_report(ident: Any, campaign: Any, *, title: str = "campaign", command: str = "",
+                  extra_sections: Sequence[Section] = (), progress: Progress | None = None) -> str:
+    """The HTML text of the report of a whole identification.
+
+    Parameters
+    ----------
+    ident : Identification
+        From :func:`ftbsysid.fits.pipeline.identify`.
+    campaign : Campaign
+        The campaign it was identified from.
+    title, command : str
+        Page title; the command line shown under provenance (default: the fit's own).
+    extra_sections : sequence of Section
+        Further sections (e.g. the gap diagnosis), placed before data quality.
+    progress : callable, optional
+        Called with a short message before each slow part.
+    """
+    secs = identification_sections(ident, campaign, command=command, progress=progress)
+    secs[-2:-2] = list(extra_sections)
+    prov = ident.free.result.provenance if ident.free is not None else Provenance.collect(())
+    return render_sections(title, secs, _subtitle(campaign.runs, prov))
+
+
+def render_step_report(step: Any, runs: Sequence[Any], *, title: str = "step fit", command: str = "",
+                       extra_sections: Sequence[Section] = ()) -> str:
+    """The HTML report of a step fit (``fit-step --report``).
+
+    Parameters
+    ----------
+    step : StepFitResult
+    runs : sequence of Run
+        The step runs fitted (their measured increments are drawn).
+    """
+    w, warns = _step_summary(step)
+    r = step.to_fit_result()
+    secs: list[Section | None] = [
+        summary_section([w], None, None, warns),
+        step_section(step, runs),
+        correlation_section(r, "step fit (joint)", "step"),
+        *extra_sections,
+        data_quality_section(runs),
+        provenance_section(r.provenance, command),
+    ]
+    return render_sections(title, secs, _subtitle(runs, r.provenance))
+
+
+def render_free_report(free: Any, campaign: Any, static: Any = None, *, step: Any = None,
+                       title: str = "free-motion fit", command: str = "",
+                       extra_sections: Sequence[Section] = (), effects: Any = None,
+                       progress: Progress | None = None) -> str:
+    """The HTML report of a free-motion fit (``fit-free --report``).
+
+    Parameters
+    ----------
+    free : FreeFitResult
+    campaign : Campaign
+        Its ``free`` runs are drawn; its runs listed under data quality.
+    static : StaticDatabase, optional
+        The static database the fit used: adds the static section.
+    step : StepFitResult, optional
+        The step fit that gave the blowing lags, when it was run with this fit.
+    effects : Effects, optional
+        Unmodelled effects the fit included (the simulated histories use them too).
+    """
+    say = progress or (lambda _m: None)
+    what, warns, verdict, ok = _free_summary(free)
+    fitted = [what]
+    if step is not None and hasattr(step, "run_ids"):
+        w, sw = _step_summary(step)
+        fitted.insert(0, w)
+        warns = sw + warns
+    else:
+        step = None
+    secs: list[Section | None] = [summary_section(fitted, verdict, ok, warns),
+                                  free_parameters_section(free),
+                                  correlation_section(free.result, "free-motion fit", "free")]
+    if step is not None:
+        say("report: step responses")
+        secs.append(step_section(step, campaign.step))
+    if static is not None and hasattr(static, "holds"):
+        secs.append(static_section(static))
+    say("report: free motion")
+    tables = getattr(static, "tables", static)
+    secs += [free_motion_section(free, campaign.free, tables, effects),
+             divergence_section(free.result.divergence), *extra_sections,
+             data_quality_section(campaign.runs, campaign.bad),
+             provenance_section(free.result.provenance, command)]
+    return render_sections(title, secs, _subtitle(campaign.runs, free.result.provenance))
+
+
+def write_html(path: str | Path, text: str) -> Path:
+    """Write a rendered report atomically."""
+    from ftbsysid._util import atomic_write_text
+
+    return atomic_write_text(path, text)
 
 
 def write_report(path: str | Path, ident: Any, campaign: Any, **kw: Any) -> Path:
-    """Render and write the report atomically."""
-    from ftbsysid._util import atomic_write_text
-
-    return atomic_write_text(path, render_report(ident, campaign, **kw))
+    """Render the report of a whole identification and write it atomically."""
+    return write_html(path, render_report(ident, campaign, **kw))

@@ -122,11 +122,13 @@ def test_refuses_non_free_runs(small_campaign):
 def test_second_start_escapes_a_local_minimum(tmp_path):
     """Seed 129 of the calibration study: from the equation-error start alone the fit
     settles in a local minimum (tau_gamma about 6 ms for a truth of 30 ms, cost higher by
-    about 150); the generic second start finds the lower minimum, near the truth."""
+    about 150); the generic second start finds the lower minimum, near the truth.
+    (Measured without the clock-offset nuisances, which change the path of the
+    optimiser: with them this seed happens to reach the right minimum from one start.)"""
     make_campaign(tmp_path, seed=129, spec=CampaignSpec().updated({"model": OFF_PAPER_MODEL, "plan": FREE_ONLY_PLAN}),
                   truth_series=False)
-    one, truth = _fit(tmp_path, starts=1, divergence=False)
-    two, _ = _fit(tmp_path, starts=2, divergence=False)
+    one, truth = _fit(tmp_path, starts=1, divergence=False, clock_offsets=False)
+    two, _ = _fit(tmp_path, starts=2, divergence=False, clock_offsets=False)
     assert two.result.fit.cost < one.result.fit.cost - 10.0
     e = two.result.parameters["tau_gamma"]
     assert abs(e.value - truth.spec.model.tau_gamma) < 3 * e.stderr

@@ -33,19 +33,11 @@ NO_SWEEPS = {
 }
 
 
-@dataclasses.dataclass(frozen=True)
-class _SpecWithEffects(CampaignSpec):
-    """A campaign spec that carries unmodelled effects (``make_campaign`` reads ``spec.effects``)."""
-
-    effects: Effects | None = None
-
-
 def _campaign(tmp_path_factory, name, seed, model, steps, effects=None, post=1.5):
     spec = CampaignSpec.from_dict({"model": model, "plan": {**NO_SWEEPS, "step_cmu": steps,
                                                             "step_post_s": post}})
     if effects is not None:
-        spec = _SpecWithEffects(**{f.name: getattr(spec, f.name) for f in dataclasses.fields(spec)},
-                                effects=effects)
+        spec = dataclasses.replace(spec, effects=effects)
     out = tmp_path_factory.mktemp(name)
     make_campaign(out, seed=seed, spec=spec)
     return ftbsysid.load_campaign(out), load_truth(out)

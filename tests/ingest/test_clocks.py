@@ -107,3 +107,33 @@ def test_unrelated_lines():
     _, _, to, so = make(np.random.default_rng(99), 0.0, 0.0, 2000.0, duration=10.0)
     with pytest.raises(ClockSyncError):
         align(ta, sa, to, so)
+
+
+def test_stderr_of_the_map_is_calibrated():
+    """``ClockAlignment.stderr_at`` against the actual error of the map, over 150 short
+    alignments (5 s, sync every 10-100 ms, a 1 kHz acquisition and a 2 kHz other
+    computer, random offsets, drifts and sampling phases; fixed seed).
+
+    Each transition's time is known to within a sample on each side (uniform errors of
+    1 ms and 0.5 ms: sd 0.32 ms per pair) and about 90 transitions are matched, so the
+    map at the centre is good to about 0.035 ms. Honest standard errors make
+    ``z = error / stderr`` have unit spread: |z| <= 1 in 68 % of cases (band 0.58-0.78,
+    about +-2.6 binomial sigma for 150 draws) and |z| <= 2 in at least 90 %. A stderr
+    that forgot the drift share, or counted the quantisation of one side only, fails.
+    """
+    rng = np.random.default_rng(2024)
+    z = []
+    for _ in range(150):
+        offset, drift = rng.uniform(-3, 3), rng.uniform(-100, 100)
+        k = 1 + drift * 1e-6
+        ta, sa, to, so = make(rng, offset, drift, 2000.0, duration=5.0, other_start=rng.uniform(0, 1e-3))
+        a = align(ta, sa, to, so)
+        for t_acq in (a.to_acq(a.center_s), 0.5, 4.5):
+            t_other = (t_acq - offset) / k
+            err = float(a.to_acq(t_other)) - t_acq
+            z.append(err / a.stderr_at(t_acq))
+    z = np.array(z)
+    c1, c2 = float(np.mean(np.abs(z) <= 1)), float(np.mean(np.abs(z) <= 2))
+    print(f"|z|<=1 {c1:.2f}  |z|<=2 {c2:.2f}  std {z.std():.2f}")
+    assert 0.58 <= c1 <= 0.78
+    assert c2 >= 0.90

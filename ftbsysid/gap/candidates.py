@@ -1,0 +1,247 @@
+"""Which unmodelled effect causes the gap: augmented refits, scored on withheld runs.
+
+Each candidate is the base model plus one effect of the registry
+(:data:`ftbsysid.model.effects.EFFECTS`, stable names), its magnitude fields fitted
+jointly with the dynamic parameters and the initial conditions. The work is a list of
+independent tasks, ``(candidate, fold)``, run by a plain ``map`` callable (builtin
+``map`` by default; a Dask client's ``map`` + ``gather`` fits the same slot):
+
+1. full fits: the base model and every testable candidate on all runs (warm-started
+   from the base model);
+2. fold fits: the same on the training runs of each fold (warm-started from the full
+   fit of that candidate), then on every withheld run only its initial conditions are
+   fitted with the model held, and its residual is kept.
+
+Scores (all in units of the noise floor, so the cost is a chi-square):
+
+* held-out chi-square summed over the folds, and its gain over the base model's;
+* AIC and BIC differences of the full fits (Gaussian likelihood, ``-2 log L = chi2``);
+* likelihood-ratio test against the base: ``LR = (chi2_base - chi2_cand) / c`` with ``c``
+  the variance inflation of the noise records (coloured noise makes raw chi-square
+  differences too large). Where the effect's magnitude sits on a boundary of its
+  range in the base model (Coulomb torques, tubing stiffness, delays, lags: >= 0), the
+  null distribution is the 50:50 mixture of chi2(0) and chi2(1) (Self and Liang 1987),
+  so ``p = 0.5 sf_chi2(LR, 1)``; signed magnitudes use ``chi2(k)``; the second-order
+  blowing response contains the base only as ``wn -> infinity`` (not nested in the
+  regular sense): its ``chi2(1)`` p-value is approximate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+from scipy import stats
+
+from ftbsysid.gap.data import GapData
+from ftbsysid.gap.refit import RefitResult, effect_fields, refit, residuals_by_run
+from ftbsysid.model import StaticTables
+from ftbsysid.model.effects import Effects
+
+DEG = math.pi / 180.0
+
+#: Effects whose magnitudes are one-sided (>= 0): LR null is the 50:50 chi-square mixture.
+BOUNDARY_EFFECTS = frozenset({"coulomb_friction_roll", "coulomb_friction_gamma", "tubing_stiffness_roll",
+                              "cancellation_delay", "blowing_dead_time", "sensor_lag"})
+
+
+def testability(name: str, data: GapData, tables: StaticTables) -> str | None:
+    """Why the campaign cannot test effect ``name`` (None if it can)."""
+    free = data.free
+    has_steps = bool(data.step)
+    cmu_changes = any(np.ptp(d.cmu) > 1e-6 for d in free)
+    free_blowing = any(np.any(np.abs(d.cmu) > 1e-6) for d in free)
+    phis = np.concatenate([d.eq.get("phi", d.y[:, 0]) for d in free]) if free else np.zeros(0)
+    gams = np.concatenate([d.eq.get("gamma", d.y[:, 1]) for d in free]) if free else np.zeros(0)
+    needs_free = {"coulomb_friction_roll", "coulomb_friction_gamma", "tubing_stiffness_roll",
+                  "cancellation_inertia", "cancellation_gravity", "cancellation_delay", "sensor_lag",
+                  "aero_hysteresis", "static_extrapolation", "blowing_dependent_damping"}
+    if name in needs_free and not free:
+        return "no free runs: the effect acts on the free motion only"
+    if name == "tubing_stiffness_roll":
+        phi_t = Effects().tubing_phi_t
+        frac = float(np.mean(np.abs(phis) > phi_t + 1.0 * DEG))
+        if frac < 0.02:
+            return (f"no free run goes beyond |phi| = {math.degrees(phi_t):.0f} deg, where the tubing moment "
+                    f"acts (largest |phi| {math.degrees(np.max(np.abs(phis))) if phis.size else 0:.1f} deg)")
+    if name == "static_extrapolation":
+        out_phi = (phis < tables.phi[0] - DEG) | (phis > tables.phi[-1] + DEG)
+        out_gam = (gams < tables.gamma[0] - DEG) | (gams > tables.gamma[-1] + DEG)
+        if float(np.mean(out_phi | out_gam)) < 0.02:
+            return ("no free run leaves the static table's range "
+                    f"(phi {math.degrees(tables.phi[0]):.0f}..{math.degrees(tables.phi[-1]):.0f} deg, "
+                    f"gamma {math.degrees(tables.gamma[0]):.0f}..{math.degrees(tables.gamma[-1]):.0f} deg)")
+    if name == "blowing_dependent_damping" and not free_blowing:
+        return "no free run with blowing on: damping that depends on C_mu cannot show"
+    if name in ("blowing_dead_time", "blowing_second_order") and not (has_steps or cmu_changes):
+        return "no step runs and no free run with a change of blowing: the blowing transient is never seen"
+    if name == "accel_scale":
+        return ("the diagnosis compares phi, gamma and the step moments; the gamma_dd accelerometer is not "
+                "among them (its scale error leaves them unchanged)")
+    return None
+
+
+@dataclass(frozen=True)
+class Task:
+    """One independent unit of work: fit ``effect`` (None: the base) on ``train``, then
+    evaluate it on ``test`` (initial conditions refitted there, model held)."""
+
+    effect: str | None
+    fold: int  # -1: the full fit
+    train: tuple[str, ...]
+    test: tuple[str, ...]
+    warm_theta: np.ndarray
+    warm_values: Mapping[str, float]
+    warm_ics: Mapping[str, np.ndarray]
+    max_nfev: int
+    floor: RefitResult | None = None  # the base fit on the same runs (full fits only)
+    starts: tuple[Mapping[str, float], ...] = ()  # several starting values of the effect (lowest wins)
+    horizons: tuple[float, ...] = (1.0,)
+
+
+@dataclass(frozen=True)
+class TaskResult:
+    task: Task
+    fit: RefitResult
+    heldout: Mapping[str, np.ndarray] = field(default_factory=dict)  # run_id -> normalised residuals
+
+
+def run_task(task: Task, data: GapData, tables: StaticTables) -> TaskResult:
+    """Do one task (pure function of its arguments: safe to ship to a worker)."""
+    train = data.subset(task.train)
+    fit = None
+    for i, start in enumerate(task.starts or (task.warm_values,)):
+        # the first start is a plain warm start (a small effect on top of a fitted base);
+        # the others go through the horizons (an effect that changes the motion a lot:
+        # fit the first part of each run first). Horizons on the first start would move a
+        # base fitted on whole runs off its optimum for nothing.
+        hz = task.horizons if (i > 0 or not task.starts) else (1.0,)
+        f = refit(train, tables, task.warm_theta, task.effect, ics=task.warm_ics, start=start or None,
+                  max_nfev=task.max_nfev, horizons=hz)
+        if fit is None or f.chi2 < fit.chi2:
+            fit = f
+    if task.effect is not None and task.floor is not None and fit.chi2 > task.floor.chi2:
+        # the augmented model contains the base (magnitudes 0): its optimum cannot be
+        # worse; the refit ended in a worse basin, so the best it can do is the base
+        off = {f: 0.0 for f in effect_fields(task.effect)}
+        fit = RefitResult(task.effect, task.floor.theta, off, task.floor.ics, task.floor.chi2, task.floor.n,
+                          task.floor.n_params + len(off), np.full((len(off), len(off)), np.nan), task.floor.converged,
+                          fit.nfev)
+    held: dict[str, np.ndarray] = {}
+    if task.test:
+        test = data.subset(task.test)
+        ev = refit(test, tables, fit.theta, task.effect, start=dict(fit.values), fix_globals=True,
+                   max_nfev=10)
+        held = residuals_by_run(test, tables, ev)
+    return TaskResult(task, fit, held)
+
+
+class _Runner:
+    """Picklable callable for ``map``: a task in, its result out."""
+
+    def __init__(self, data: GapData, tables: StaticTables):
+        self.data = data
+        self.tables = tables
+
+    def __call__(self, task: Task) -> TaskResult:
+        return run_task(task, self.data, self.tables)
+
+
+def folds(data: GapData, n_folds: int, holdout: Sequence[str] | None = None) -> list[tuple[tuple[str, ...], tuple[str, ...]]]:
+    """(train, test) run-id pairs: round robin over the free runs and over the step
+    runs, so every fold keeps both kinds; or the one split given by ``holdout``."""
+    ids = data.run_ids
+    if holdout:
+        test = tuple(r for r in ids if r in set(holdout))
+        return [(tuple(r for r in ids if r not in set(holdout)), test)]
+    k = max(2, int(n_folds))
+    groups: list[list[str]] = [[] for _ in range(k)]
+    for i, d in enumerate(data.free):
+        groups[i % k].append(d.run_id)
+    for i, s in enumerate(data.step):
+        groups[(i + 1) % k].append(s.run_id)  # offset: a fold is rarely all steps
+    out = []
+    for g in groups:
+        if not g:
+            continue
+        train = tuple(r for r in ids if r not in g)
+        if not any(d.run_id in train for d in data.free) and data.free:
+            continue
+        out.append((train, tuple(g)))
+    return out
+
+
+def run_tasks(tasks: Sequence[Task], data: GapData, tables: StaticTables,
+              map_fn: Callable[..., Iterable[Any]] = map) -> list[TaskResult]:
+    return list(map_fn(_Runner(data, tables), tasks))
+
+
+# ---------------------------------------------------------------------------------------
+# scoring
+# ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CandidateScore:
+    """Scores of one candidate (see module doc); ``rank`` 1 is best."""
+
+    name: str
+    parameters: Mapping[str, Mapping[str, float]]
+    heldout_chi2: float
+    heldout_n: int
+    heldout_gain: float  # base held-out chi2 minus this one's [noise units]
+    gap_closed: float  # fraction of the held-out gap above noise closed [-]
+    d_aic: float
+    d_bic: float
+    lr: float
+    p_value: float
+    p_value_note: str
+    region_shrink: float | None
+    rms_before: Mapping[str, float]
+    rms_after: Mapping[str, float]
+    qualifies: bool
+    rank: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name, "rank": self.rank, "parameters": dict(self.parameters),
+            "heldout_chi2": self.heldout_chi2, "heldout_n": self.heldout_n, "heldout_gain": self.heldout_gain,
+            "gap_closed": self.gap_closed, "d_aic": self.d_aic, "d_bic": self.d_bic,
+            "lr": self.lr, "p_value": self.p_value, "p_value_note": self.p_value_note,
+            "shrink_in_region": self.region_shrink, "rms_before": dict(self.rms_before),
+            "rms_after": dict(self.rms_after), "explains": self.qualifies,
+        }
+
+
+def channel_rms(data: GapData, res: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """rms of normalised residuals per channel over the runs in ``res`` (1 = noise)."""
+    from ftbsysid.gap.data import FREE_CHANNELS, STEP_CHANNELS
+
+    out = {}
+    for runs, chans in ((data.free, FREE_CHANNELS), (data.step, STEP_CHANNELS)):
+        rs = [res[d.run_id] for d in runs if d.run_id in res]
+        if rs:
+            a = np.concatenate(rs)
+            for c, ch in enumerate(chans):
+                out[ch] = float(np.sqrt(np.mean(a[:, c] ** 2)))
+    return out
+
+
+def p_value(name: str, lr: float, k: int) -> tuple[float, str]:
+    lr = max(lr, 0.0)
+    if name in BOUNDARY_EFFECTS and k == 1:
+        return float(0.5 * stats.chi2.sf(lr, 1)) if lr > 0 else 1.0, "LR, 50:50 mixture chi2(0)/chi2(1) (boundary)"
+    if name == "blowing_second_order":
+        return float(stats.chi2.sf(lr, 1)), "LR, chi2(1), approximate (base is the limit wn -> infinity)"
+    return float(stats.chi2.sf(lr, k)), f"LR, chi2({k})"
+
+
+def param_estimates(fit: RefitResult, colour: float) -> dict[str, dict[str, float]]:
+    """Fitted effect fields with +-sigma (white bound times sqrt of the colour inflation)."""
+    out = {}
+    for i, f in enumerate(effect_fields(fit.effect)):
+        var = float(fit.cov_effect[i, i]) if fit.cov_effect.size else float("nan")
+        out[f] = {"value": float(fit.values[f]), "stderr": math.sqrt(max(var, 0.0) * colour) if var == var else None}
+    return out
+
+

@@ -1,0 +1,176 @@
+"""The runs a gap diagnosis looks at, with the noise floor each one gives.
+
+Two kinds of record carry the model's errors:
+
+* free runs (and closed-loop runs): the measured phi and gamma from release to just
+  before the stop, against the model's output-error prediction from fitted initial
+  conditions (as in the free fit);
+* step runs: the moment increments M_phi, M_gamma (relative to the pre-step mean)
+  against the locked model's, each with its own gain and offset projected out, so the
+  *shape* of the transient (lag, dead time, order) is what is compared, not the static
+  table's level at that attitude.
+
+The noise floor comes from the data: the locked record before release (free runs),
+the record before the step (step runs). Never from the generator's settings.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from ftbsysid.fits.free import FreeRunData, prepare_free_runs
+
+#: Channels of the free runs (fitted) and of the step runs (increments).
+FREE_CHANNELS = ("phi", "gamma")
+STEP_CHANNELS = ("M_phi", "M_gamma")
+
+
+class GapDataError(ValueError):
+    """The campaign has nothing the diagnosis can use."""
+
+
+@dataclass(frozen=True)
+class StepRunData:
+    """One step run: locked attitude, command on the grid, measured increments.
+
+    Attributes
+    ----------
+    run_id, path : str
+    t : ndarray
+        Uniform grid of the run [s] (acquisition clock).
+    cmu : ndarray
+        Blowing command on ``t``, corrected for the recorded timing [-].
+    phi, gamma : float
+        Locked attitude (mean of the record) [rad].
+    y : ndarray
+        (N, 2) increments of M_phi, M_gamma relative to the pre-step mean [N m].
+    win : ndarray
+        Indices of the compared window (from just before the step to the end).
+    sigma : ndarray
+        (2,) pre-step noise [N m].
+    t_step : float
+        Time of the step [s].
+    noise : ndarray
+        (n_pre, 2) the pre-step record (increments), for the noise spectrum [N m].
+    """
+
+    run_id: str
+    path: str
+    t: np.ndarray
+    cmu: np.ndarray
+    phi: float
+    gamma: float
+    y: np.ndarray
+    win: np.ndarray
+    sigma: np.ndarray
+    t_step: float
+    noise: np.ndarray
+
+
+@dataclass(frozen=True)
+class GapData:
+    """Free and step runs of a campaign, ready for the diagnosis.
+
+    Attributes
+    ----------
+    free : tuple of FreeRunData
+    step : tuple of StepRunData
+    free_noise : tuple of ndarray
+        Per free run, the (n, 2) locked record before release (phi, gamma) minus its
+        mean [rad], for the noise spectrum (may have zero rows).
+    """
+
+    free: tuple[FreeRunData, ...]
+    step: tuple[StepRunData, ...]
+    free_noise: tuple[np.ndarray, ...] = field(default_factory=tuple)
+
+    @property
+    def run_ids(self) -> tuple[str, ...]:
+        return tuple(d.run_id for d in self.free) + tuple(s.run_id for s in self.step)
+
+    def subset(self, run_ids: Sequence[str]) -> "GapData":
+        keep = set(run_ids)
+        fi = [i for i, d in enumerate(self.free) if d.run_id in keep]
+        return GapData(tuple(self.free[i] for i in fi), tuple(s for s in self.step if s.run_id in keep),
+                       tuple(self.free_noise[i] for i in fi) if self.free_noise else ())
+
+
+def _step_data(run: Any) -> StepRunData:
+    from ftbsysid.fits.step import StepFit
+
+    sd = StepFit(per_run=False).prepare(run)
+    cmd = sd.cmd_before + (sd.cmd_after - sd.cmd_before) * sd.u
+    # the recorded command is late by sd.timing_shift: the model sees it earlier
+    cmu = np.interp(sd.t + sd.timing_shift, sd.t, cmd)
+    d = run.data
+    phi = float(np.nanmean(d["phi"].to_numpy(float)))
+    gamma = float(np.nanmean(d["gamma"].to_numpy(float)))
+    y = np.column_stack([sd.y[c] for c in STEP_CHANNELS])
+    pre = sd.t < sd.t_step - 2 * sd.h
+    sig = np.array([max(sd.noise[c], 1e-12) for c in STEP_CHANNELS])
+    return StepRunData(run_id=sd.run_id, path=sd.path, t=sd.t - sd.t[0], cmu=np.ascontiguousarray(cmu),
+                       phi=phi, gamma=gamma, y=y, win=np.asarray(sd.win), sigma=sig,
+                       t_step=float(sd.t_step - sd.t[0]), noise=y[pre])
+
+
+def gap_data(campaign: Any, use_steps: bool = True) -> GapData:
+    """Collect the free (and closed-loop) and step runs of ``campaign``.
+
+    Raises
+    ------
+    GapDataError
+        When the campaign has neither free nor usable step runs.
+    """
+    runs = list(getattr(campaign, "free", ())) + list(getattr(campaign, "closed_loop", ()) or ())
+    free = prepare_free_runs(runs, FREE_CHANNELS) if runs else []
+    noise = []
+    for run in runs:
+        try:
+            locked = run.segment("locked")
+            arr = np.column_stack([locked[c].to_numpy(float) for c in FREE_CHANNELS])
+            arr = arr[np.all(np.isfinite(arr), axis=1)]
+        except KeyError:
+            arr = np.zeros((0, 2))
+        noise.append(arr - arr.mean(axis=0) if len(arr) else arr)
+    steps = []
+    if use_steps:
+        from ftbsysid.fits.step import StepFitError
+
+        for run in getattr(campaign, "step", ()):
+            try:
+                steps.append(_step_data(run))
+            except StepFitError:
+                continue  # a step too small to see cannot show a transient's shape
+    if not free and not steps:
+        raise GapDataError("the campaign has no free and no usable step runs: nothing to compare the model with")
+    return GapData(tuple(free), tuple(steps), tuple(noise))
+
+
+def inflation(x: np.ndarray, max_lag: int = 50) -> float:
+    """Variance inflation of a mean of ``x`` for its own autocorrelation:
+    ``1 + 2 sum_k (1 - k/L) rho_k`` over the lags where the correlation is still
+    significant (Bartlett window), at least 1. Used to turn sample counts into
+    effective ones for coloured noise."""
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    n = x.size
+    if n < 20:
+        return 1.0
+    x = x - x.mean()
+    v = float(np.dot(x, x))
+    if v <= 0:
+        return 1.0
+    L = min(max_lag, n // 4)
+    f = np.fft.rfft(x, 2 * n)
+    acf = np.fft.irfft(f * np.conj(f))[: L + 1] / v
+    bound = 2.0 / math.sqrt(n)
+    s = 0.0
+    for k in range(1, L + 1):
+        if abs(acf[k]) < bound:
+            break
+        s += (1.0 - k / (L + 1)) * acf[k]
+    return max(1.0, 1.0 + 2.0 * s)

@@ -1,0 +1,507 @@
+"""The sim-to-real gap diagnosis: where, which effect, how far it shrinks.
+
+``GapDiagnosis(settings).fit(campaign, base=..., tables=...)`` refits the base model on
+all runs, localises the residual against the noise floor
+(:mod:`ftbsysid.gap.residuals`), refits every testable candidate effect and scores it on
+withheld runs (:mod:`ftbsysid.gap.candidates`) and gives a verdict:
+
+* an effect name: the best held-out candidate that *explains* the gap: its
+  likelihood-ratio p-value is below ``alpha``, it lowers the held-out chi-square by more
+  than ``min_gain`` noise units (times the noise colour) and it closes at least
+  ``min_closed`` of the held-out gap above the noise;
+* ``"none"``: no region of any channel is above the noise and no candidate explains
+  anything: the model is as good as the data can tell, and no effect is invented;
+* ``"unexplained"``: a gap is there but no candidate explains it; the sparse regression
+  (:mod:`ftbsysid.gap.sindy`) hints at the missing term.
+
+Two candidates tie when the runner-up also explains the gap and its held-out chi-square
+is within noise (``tie_z``) or within ``tie_tolerance`` of the gap the winner leaves.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from ftbsysid.gap.candidates import (
+    CandidateScore,
+    Task,
+    channel_rms,
+    folds,
+    p_value,
+    param_estimates,
+    run_tasks,
+    testability,
+)
+from ftbsysid.gap.data import GapData, gap_data, inflation
+from ftbsysid.gap.refit import effect_fields, effect_start, effect_starts, residuals_by_run
+from ftbsysid.gap.residuals import Finding, _free_regions, _step_regions, localise
+from ftbsysid.model import ModelParams, StaticTables
+from ftbsysid.model.effects import EFFECTS
+from ftbsysid.model.params import PACKED_NAMES, UNITS, pack_params
+
+_EFFECT_UNITS = {"coulomb_roll": "N m", "coulomb_gamma": "N m", "tubing_k_roll": "N m/rad", "dI_A": "kg m^2",
+                 "dk_G": "N m", "tau_c": "s", "T_d": "s", "blowing_wn": "rad/s", "dC_pd_dcmu": "N m s",
+                 "dD_gd_dcmu": "N m s", "hysteresis_phi": "-", "hysteresis_gamma": "-", "bend_phi": "N m/rad^2",
+                 "bend_gamma": "N m/rad^2", "sensor_lag": "s", "accel_scale": "-"}
+
+
+@dataclass(frozen=True)
+class GapSettings:
+    """Settings of the diagnosis.
+
+    Attributes
+    ----------
+    candidates : tuple of str or None
+        Effects to try (stable names); None: the whole registry.
+    n_folds : int
+        Folds of the cross-validation by run.
+    max_nfev : int
+        Iterations of the full refits (warm-started from the base).
+    fold_nfev : int
+        Iterations of the fold refits (warm-started from the full fit).
+    min_ratio : float
+        rms/noise above which a region is a gap [-].
+    alpha : float
+        Significance level of findings and of the likelihood-ratio test.
+    min_gain : float
+        Held-out chi-square gain, in units of the noise colour, a candidate must bring.
+    min_closed : float
+        Fraction of the held-out gap above noise a candidate must close [-].
+    tie_tolerance : float
+        Fraction of the gap the winner leaves (held-out chi-square above noise) within
+        which a runner-up ties [-].
+    tie_z : float
+        ... or within this many noise standard deviations of a chi-square difference
+        (``sqrt(2 n c)``, c the noise colour) [-].
+    use_steps : bool
+        Include the step runs (moment increments).
+    horizons : tuple of float
+        Fractions of each free run fitted in turn by the full refits.
+    """
+
+    candidates: tuple[str, ...] | None = None
+    n_folds: int = 2
+    max_nfev: int = 20
+    fold_nfev: int = 5
+    min_ratio: float = 1.5
+    alpha: float = 1e-3
+    min_gain: float = 10.0
+    min_closed: float = 0.2
+    tie_tolerance: float = 0.1
+    tie_z: float = 3.0
+    use_steps: bool = True
+    horizons: tuple[float, ...] = (0.4, 1.0)
+
+    def __post_init__(self) -> None:
+        if self.candidates is not None:
+            bad = [c for c in self.candidates if c not in EFFECTS]
+            if bad:
+                raise ValueError(f"unknown effect(s) {bad}; known: {sorted(EFFECTS)}")
+            object.__setattr__(self, "candidates", tuple(self.candidates))
+
+
+@dataclass(frozen=True)
+class GapResult:
+    """What :meth:`GapDiagnosis.fit` found (all numbers in SI, residuals in noise units).
+
+    Attributes
+    ----------
+    findings : tuple of Finding
+        Ranked regions (significant first).
+    channels : dict
+        Per channel: rms ratio, whiteness and cross-correlation tests.
+    candidates : tuple of CandidateScore
+        Ranked by held-out chi-square gain over the base (on the runs each effect can
+        change; ``heldout_chi2`` is over those runs).
+    untestable : dict
+        Effect name -> why this campaign cannot test it.
+    verdict : dict
+        ``effect`` (a name, ``"none"`` or ``"unexplained"``), ``ties``, ``reason``,
+        ``parameters`` of the winner.
+    shrink : dict
+        Held-out rms per channel before and after, overall and in the region of the
+        leading finding, and the fraction of the gap above noise closed.
+    sindy : dict or None
+        The sparse-regression hint (``"unexplained"`` only).
+    base : dict
+        The refitted base model's parameters and held-out chi-square.
+    augmented : dict or None
+        The winner's model as a fit document (``ftbsysid.fit/1``).
+    figures : dict
+        name -> PNG bytes (before/after), filled by :meth:`figures_png`.
+    """
+
+    findings: tuple[Finding, ...]
+    channels: Mapping[str, Any]
+    candidates: tuple[CandidateScore, ...]
+    untestable: Mapping[str, str]
+    verdict: Mapping[str, Any]
+    shrink: Mapping[str, Any]
+    sindy: Mapping[str, Any] | None
+    base: Mapping[str, Any]
+    augmented: Mapping[str, Any] | None
+    settings: Mapping[str, Any] = field(default_factory=dict)
+    curves: Mapping[str, Any] = field(default_factory=dict, repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        from ftbsysid._util import jsonable
+
+        return jsonable({
+            "schema": "ftbsysid.gap/1",
+            "verdict": dict(self.verdict),
+            "findings": [f.to_dict() for f in self.findings],
+            "channels": dict(self.channels),
+            "candidates": [c.to_dict() for c in self.candidates],
+            "untestable": dict(self.untestable),
+            "shrink": dict(self.shrink),
+            "sindy": self.sindy,
+            "base": dict(self.base),
+            "augmented_fit": self.augmented,
+            "settings": dict(self.settings),
+            # figures are drawn on demand (figures_png, the --report page): their names here
+            "figures": ["heldout_residuals"] if self.curves else [],
+        })
+
+    def report(self) -> str:
+        """Plain-text summary: verdict, top findings, ranking, untestable effects."""
+        v = self.verdict
+        lines = [f"verdict: {v['effect']}" + (f"  (ties with {', '.join(v['ties'])})" if v.get("ties") else ""),
+                 f"  {v['reason']}"]
+        for n, e in (v.get("parameters") or {}).items():
+            s = e.get("stderr")
+            lines.append(f"  {n} = {e['value']:.4g}" + (f" +- {s:.2g}" if s is not None else "") + f" {_EFFECT_UNITS.get(n, '')}")
+        sig = [f for f in self.findings if f.significant]
+        lines.append(f"findings ({len(sig)} significant):")
+        for f in (sig or list(self.findings))[:8]:
+            lines.append(f"  {'*' if f.significant else ' '} {f.channel:8s} {f.kind:9s} {f.region:34s} rms/noise {f.ratio:5.2f}"
+                         f"  p {f.p_value:.1e}  runs {', '.join(f.runs[:3])}")
+        lines.append("candidates (held-out chi2 gain [noise units], gap closed, dAIC, p):")
+        for c in self.candidates:
+            pv = ", ".join(f"{k}={e['value']:.3g}" for k, e in c.parameters.items())
+            lines.append(f"  {c.rank:2d}. {c.name:26s} gain {c.heldout_gain:9.1f}  closed {100 * c.gap_closed:5.1f} %"
+                         f"  dAIC {c.d_aic:9.1f}  p {c.p_value:.1e}  {pv}{'  <- explains' if c.qualifies else ''}")
+        for n, why in self.untestable.items():
+            lines.append(f"  untestable: {n}: {why}")
+        if self.shrink:
+            lines.append("held-out rms/noise before -> after: " + ", ".join(
+                f"{k} {b:.2f} -> {self.shrink['rms_after'].get(k, float('nan')):.2f}"
+                for k, b in self.shrink.get("rms_before", {}).items()))
+        if self.sindy:
+            for ch, h in self.sindy.items():
+                lines.append(f"  hint: {h['equation']}  (R^2 {h['r2']:.2f})")
+        return "\n".join(lines)
+
+    def figures_png(self) -> dict[str, bytes]:
+        """Before/after figures of the held-out residuals (PNG bytes)."""
+        return _figures(self)
+
+
+class GapDiagnosis:
+    """Diagnose the gap between a fitted model and a campaign (see module doc).
+
+    Parameters
+    ----------
+    settings : GapSettings, optional
+    **kw
+        Fields of :class:`GapSettings` (override ``settings``).
+    """
+
+    def __init__(self, settings: GapSettings | None = None, **kw: Any):
+        self.settings = replace(settings or GapSettings(), **kw) if kw else (settings or GapSettings())
+
+    def fit(self, campaign: Any, base: Any = None, tables: Any = None, *, holdout: Sequence[str] | None = None,
+            map: Callable[..., Iterable[Any]] = map, progress: Callable[[str], None] | None = None) -> GapResult:
+        """Run the diagnosis.
+
+        Parameters
+        ----------
+        campaign : Campaign
+            Loaded campaign (free and step runs are used).
+        base : ModelParams, FreeFitResult, Identification, fit document or None
+            The fitted base model; None: identified here (``fits.pipeline.identify``).
+        tables : StaticTables or StaticDatabase, optional
+            Static tables of the base model (default: those of the fit, or the static
+            database built from the campaign).
+        holdout : sequence of str, optional
+            Run ids withheld (one split instead of the folds).
+        map : callable
+            ``map(fn, tasks)`` used for the independent refits (default builtin).
+        """
+        s = self.settings
+        say = progress or (lambda _m: None)
+        params, tables, ics = _resolve_base(campaign, base, tables, say)
+        data = gap_data(campaign, use_steps=s.use_steps)
+        if holdout:
+            unknown = set(holdout) - set(data.run_ids)
+            if unknown:
+                raise ValueError(f"--holdout: run(s) {sorted(unknown)} are not free or step runs of this campaign")
+        theta = pack_params(params)
+        names = s.candidates if s.candidates is not None else tuple(EFFECTS)
+        untestable = {n: why for n in names if (why := testability(n, data, tables))}
+        testable = [n for n in names if n not in untestable]
+        splits = folds(data, s.n_folds, holdout)
+        colour = max([inflation(nz[:, c]) for nz in data.free_noise if len(nz) >= 50 for c in range(2)]
+                     + [inflation(st.noise[:, c]) for st in data.step if len(st.noise) >= 50 for c in range(2)]
+                     + [1.0])
+
+        # phase 1: full fits (base first: every candidate starts from it)
+        say("base refit")
+        all_ids = data.run_ids
+        hz = tuple(s.horizons)
+        base_full = run_tasks([Task(None, -1, all_ids, (), theta, {}, ics, s.max_nfev, horizons=hz)],
+                              data, tables, map)[0].fit
+        say(f"{len(testable)} candidate refits")
+        full_tasks = [Task(n, -1, all_ids, (), base_full.theta, effect_start(n), base_full.ics, s.max_nfev,
+                           floor=base_full, starts=effect_starts(n), horizons=hz) for n in testable]
+        full = {r.task.effect: r.fit for r in run_tasks(full_tasks, data, tables, map)}
+        full[None] = base_full
+        # phase 2: (candidate, fold) refits and held-out evaluation
+        say(f"{(len(testable) + 1) * len(splits)} cross-validation refits")
+        cv_tasks = [Task(n, k, tr, te, full[n].theta, dict(full[n].values), full[n].ics, s.fold_nfev)
+                    for n in [None, *testable] for k, (tr, te) in enumerate(splits)]
+        held: dict[str | None, dict[str, np.ndarray]] = {}
+        for r in run_tasks(cv_tasks, data, tables, map):
+            held.setdefault(r.task.effect, {}).update(r.heldout)
+
+        # where: residuals of the base refit on all runs
+        base_res = residuals_by_run(data, tables, base_full)
+        findings, channels = localise(data, base_res, min_ratio=s.min_ratio, alpha=s.alpha)
+        top = next((f for f in findings if f.significant), None)
+
+        base_ho = held.get(None, {})
+        chi_b = float(sum(np.sum(v ** 2) for v in base_ho.values()))
+        n_ho = int(sum(v.size for v in base_ho.values()))
+        rms_b = channel_rms(data, base_ho)
+        scores = []
+        for n in testable:
+            ho = held.get(n, {})
+            # held-out score on the runs the effect can change at all: on the others the
+            # two models differ only by the refit's own scatter, which in a large free-run
+            # misfit would drown a step-run effect (or invent one)
+            aff = _affected_runs(data, tables, base_full, n)
+            chi = float(sum(np.sum(v ** 2) for r, v in ho.items() if r in aff))
+            gain = float(sum(np.sum(v ** 2) for r, v in base_ho.items() if r in aff)) - chi
+            k = len(effect_fields(n))
+            f = full[n]
+            lr = (base_full.chi2 - f.chi2) / colour
+            p, note = p_value(n, lr, k)
+            closed = _closed(data, {r: v for r, v in base_ho.items() if r in aff}, {r: v for r, v in ho.items() if r in aff})
+            shrink = _region_shrink(data, base_ho, ho, top) if top else None
+            q = bool(p < s.alpha and gain > s.min_gain * colour and closed >= s.min_closed)
+            scores.append(CandidateScore(
+                name=n, parameters=param_estimates(f, colour), heldout_chi2=chi, heldout_n=int(sum(v.size for r, v in ho.items() if r in aff)),
+                heldout_gain=gain, gap_closed=closed, d_aic=(f.chi2 + 2 * k) - base_full.chi2,
+                d_bic=(f.chi2 + k * math.log(max(f.n, 1))) - base_full.chi2, lr=lr, p_value=p, p_value_note=note,
+                region_shrink=shrink, rms_before=rms_b, rms_after=channel_rms(data, ho), qualifies=q))
+        # held-out gains are comparable between candidates (unaffected runs add 0)
+        scores.sort(key=lambda c: (not c.qualifies, -c.heldout_gain))
+        scores = [replace(c, rank=i + 1) for i, c in enumerate(scores)]
+
+        sig = [f for f in findings if f.significant]
+        winners = [c for c in scores if c.qualifies]
+        sindy = None
+        augmented = None
+        if winners:
+            w = winners[0]
+            # a tie: the runner-up's held-out chi-square is within what noise alone moves
+            # a chi-square difference by (tie_z standard deviations of 2 n_eff) or within
+            # tie_tolerance of the gap the winner leaves
+            left = max(chi_b - n_ho - w.heldout_gain, 0.0)  # the gap the winner leaves
+            tol = max(s.tie_z * math.sqrt(2.0 * n_ho * colour), s.tie_tolerance * left)
+            ties = [c.name for c in winners[1:] if w.heldout_gain - c.heldout_gain <= tol]
+            reason = (f"{w.name} closes {100 * w.gap_closed:.0f} % of the held-out gap above noise "
+                      f"(held-out chi2 -{w.heldout_gain:.0f} noise units, LR p = {w.p_value:.1e})")
+            if ties:
+                reason += "; " + ", ".join(ties) + " explain(s) the data about as well: these data cannot tell them apart"
+            verdict = {"effect": w.name, "ties": ties, "reason": reason, "parameters": dict(w.parameters)}
+            augmented = _augmented_doc(full[w.name], w, colour)
+            shrink = {"rms_before": w.rms_before, "rms_after": w.rms_after, "gap_closed": w.gap_closed,
+                      "region": top.to_dict() if top else None, "shrink_in_region": w.region_shrink}
+        elif sig:
+            from ftbsysid.gap.sindy import sparse_hint
+
+            sindy = sparse_hint(data, base_res)
+            verdict = {"effect": "unexplained", "ties": [], "parameters": {},
+                       "reason": f"{len(sig)} region(s) above the noise (leading: {sig[0].channel} {sig[0].region}, "
+                                 f"rms/noise {sig[0].ratio:.2f}) and no candidate explains them"}
+            shrink = {"rms_before": rms_b, "rms_after": rms_b, "gap_closed": 0.0,
+                      "region": sig[0].to_dict(), "shrink_in_region": None}
+        else:
+            verdict = {"effect": "none", "ties": [], "parameters": {},
+                       "reason": "no region of any channel is above the noise floor and no candidate explains "
+                                 "anything: no gap beyond the noise"}
+            shrink = {"rms_before": rms_b, "rms_after": rms_b, "gap_closed": 0.0, "region": None,
+                      "shrink_in_region": None}
+        base_doc = {"parameters": {n: float(base_full.theta[PACKED_NAMES.index(n)]) for n in
+                                   ("C_pd", "C_gd", "C_pdd", "D_pd", "D_gd", "D_gdd", "tau_phi", "tau_gamma", "tau_l", "tau_n")},
+                    "chi2": base_full.chi2, "n": base_full.n, "heldout_chi2": chi_b, "heldout_n": n_ho,
+                    "noise_colour": colour, "folds": [{"train": list(a), "test": list(b)} for a, b in splits]}
+        curves = {}
+        if winners:
+            curves = {"before": base_ho, "after": held.get(winners[0].name, {}), "data": data}
+        return GapResult(findings=tuple(findings), channels=channels, candidates=tuple(scores),
+                         untestable=untestable, verdict=verdict, shrink=shrink, sindy=sindy, base=base_doc,
+                         augmented=augmented, settings=_settings_dict(s), curves=curves)
+
+
+def _settings_dict(s: GapSettings) -> dict[str, Any]:
+    from dataclasses import asdict
+
+    d = asdict(s)
+    d["candidates"] = list(s.candidates) if s.candidates is not None else None
+    return d
+
+
+def _affected_runs(data: GapData, tables: StaticTables, fit: Any, name: str, threshold: float = 0.5) -> set[str]:
+    """Runs on which effect ``name`` at its typical magnitude moves the model's output by
+    more than ``threshold`` noise floors somewhere (initial conditions held)."""
+    from ftbsysid.gap.refit import RefitResult
+    from ftbsysid.model.effects import Effects
+
+    on = Effects.only(name)
+    vals = {f: float(getattr(on, f)) for f in EFFECTS[name].fields}
+    alt = RefitResult(name, fit.theta, vals, fit.ics, fit.chi2, fit.n, fit.n_params, np.zeros((0, 0)), True, 0)
+    r0 = residuals_by_run(data, tables, fit)
+    r1 = residuals_by_run(data, tables, alt)
+    return {k for k in r0 if np.nanmax(np.abs(r0[k] - r1[k])) > threshold}
+
+
+def _closed(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[str, np.ndarray]) -> float:
+    """Fraction of the held-out gap above noise closed, over the channels the candidate
+    improves (a channel it does not touch would only dilute the figure)."""
+    gain = gap = 0.0
+    for run_ids, sl in (([d.run_id for d in data.free], None), ([s.run_id for s in data.step], None)):
+        for c in range(2):
+            b = [before[r][:, c] for r in run_ids if r in before and r in after]
+            a = [after[r][:, c] for r in run_ids if r in before and r in after]
+            if not b:
+                continue
+            sb = float(sum(np.sum(x ** 2) for x in b))
+            sa = float(sum(np.sum(x ** 2) for x in a))
+            n = sum(x.size for x in b)
+            if sb > sa and sb > n:
+                gain += sb - sa
+                gap += sb - n
+    return float(min(gain / gap, 1.0)) if gap > 0 else 0.0
+
+
+def _region_shrink(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[str, np.ndarray],
+                   f: Finding) -> float | None:
+    """Fraction of the excess mean square of region ``f`` (held out) that is closed."""
+    if f.kind == "frequency":
+        return None
+    from ftbsysid.gap.data import FREE_CHANNELS, STEP_CHANNELS
+
+    ss_b = ss_a = 0.0
+    n = 0
+    for runs, chans, regs in ((data.free, FREE_CHANNELS, _free_regions), (data.step, STEP_CHANNELS, _step_regions)):
+        if f.channel not in chans:
+            continue
+        c = chans.index(f.channel)
+        for d in runs:
+            if d.run_id not in before or d.run_id not in after:
+                continue
+            m = next((m for (kind, key, _l), m in regs(d).items() if key == f.key), None)
+            if m is None:
+                continue
+            m = np.asarray(m, bool)
+            ss_b += float(np.sum(before[d.run_id][m, c] ** 2))
+            ss_a += float(np.sum(after[d.run_id][m, c] ** 2))
+            n += int(m.sum())
+    if n == 0 or ss_b <= n:
+        return None
+    return float((ss_b - ss_a) / (ss_b - n))
+
+
+def _resolve_base(campaign: Any, base: Any, tables: Any, say: Callable[[str], None]):
+    """(ModelParams, StaticTables, initial conditions) of the base model."""
+    from ftbsysid.fits.free import FreeFitResult, base_params_from_run
+
+    ics: dict[str, Any] = {}
+    runs = list(getattr(campaign, "free", ())) or list(getattr(campaign, "step", ()))
+    rig = base_params_from_run(runs[0]) if runs else ModelParams()
+    if base is None:
+        from ftbsysid.fits.pipeline import identify
+
+        say("identifying the base model")
+        ident = identify(campaign)
+        base = ident
+    if hasattr(base, "free") and hasattr(base, "static"):  # Identification
+        ident = base
+        if ident.free is not None:
+            base = ident.free
+        else:
+            tables = tables if tables is not None else ident.static
+            base = rig.replace(**{k: ident.step.value(k) for k in ("tau_l", "tau_n")}) if ident.step else rig
+    if isinstance(base, FreeFitResult):
+        params = base.params
+        tables = tables if tables is not None else (base.tables if base.tables is not None else None)
+        ics = {k: np.asarray(v, float) for k, v in base.initial_conditions.items()}
+    elif isinstance(base, ModelParams):
+        params = base
+    elif isinstance(base, Mapping):
+        src = base.get("parameters", base)
+        vals = {}
+        for k, v in src.items():
+            if k in PACKED_NAMES:
+                vals[k] = float(v["value"] if isinstance(v, Mapping) else v)
+        params = rig.replace(**vals)
+    else:
+        raise TypeError(f"cannot use {type(base).__name__} as the base model")
+    if tables is None:
+        from ftbsysid.fits.static import build_static_database
+
+        say("static database")
+        tables = build_static_database(campaign)
+    tables = tables.tables if hasattr(tables, "tables") and not isinstance(tables, StaticTables) else tables
+    return params, tables, ics
+
+
+def _augmented_doc(fit: Any, score: CandidateScore, colour: float) -> dict[str, Any]:
+    """The winner's model as a fit document (schema ftbsysid.fit/1)."""
+    from ftbsysid.fits.result import Estimate, FitInfo, FitResult
+
+    params = {n: Estimate(value=float(fit.theta[PACKED_NAMES.index(n)]), unit=UNITS.get(n, ""))
+              for n in ("C_pd", "C_gd", "C_pdd", "D_pd", "D_gd", "D_gdd", "tau_phi", "tau_gamma", "tau_l", "tau_n")}
+    for n, e in score.parameters.items():
+        params[n] = Estimate(value=e["value"], stderr=e["stderr"], unit=_EFFECT_UNITS.get(n, ""),
+                             note=f"effect {score.name}")
+    res = FitResult(kind="gap_augmented", parameters=params,
+                    fit=FitInfo(cost=float(fit.chi2) / 2, iterations=int(fit.nfev), converged=bool(fit.converged),
+                                status="ok" if fit.converged else "not converged", n_data=int(fit.n)),
+                    extra={"effect": score.name, "effects": fit.effects().to_dict(), "noise_colour": colour})
+    return res.to_dict()
+
+
+def _figures(res: GapResult) -> dict[str, bytes]:
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out: dict[str, bytes] = {}
+    if not res.curves:
+        return out
+    data: GapData = res.curves["data"]
+    before, after = res.curves["before"], res.curves["after"]
+    ids = [r for r in data.run_ids if r in before and r in after]
+    fig, axes = plt.subplots(len(ids), 2, figsize=(9, 1.8 * max(1, len(ids))), squeeze=False)
+    for i, rid in enumerate(ids):
+        for c in range(2):
+            ax = axes[i, c]
+            ax.plot(before[rid][:, c], lw=0.6, label="base")
+            ax.plot(after[rid][:, c], lw=0.6, label=res.verdict["effect"])
+            ax.set_ylabel(f"{rid} [noise]", fontsize=7)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("held-out residuals before and after (units of the noise floor)", fontsize=9)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=80)
+    plt.close(fig)
+    out["heldout_residuals"] = buf.getvalue()
+    return out

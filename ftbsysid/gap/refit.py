@@ -1,0 +1,439 @@
+"""Output-error refit of the base model, with or without one unmodelled effect.
+
+The same compiled simulator as the free fit (``simulate_many_raw`` for the free runs,
+the locked mode for step runs) with the effect's magnitude fields as extra parameters
+next to the dynamic parameters and each free run's initial conditions. A refit starts
+from the base fit (warm start) and needs few iterations.
+
+Parameter vector ``x = [globals (vary), effect magnitudes, 4 initial conditions per
+free run]``. Residuals are normalised by each run's own noise floor, so the cost is a
+chi-square in units of that noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ftbsysid.fits.free import _NUISANCE_SCALE, _SCALE, _Problem, default_parameters
+from ftbsysid.gap.data import FREE_CHANNELS, GapData
+from ftbsysid.model import ModelParams, StaticTables
+from ftbsysid.model.effects import EFFECTS, Effects, apply_sensor_effects
+from ftbsysid.model.params import FREE_FIT_NAMES, PACKED_NAMES, pack_params
+from ftbsysid.model.simulate import simulate_locked
+
+_IC_STEPS = np.array([1e-5, 1e-5, 1e-4, 1e-4])
+
+#: Bounds of the fitted effect fields: wider than the realistic ranges of the registry
+#: (a diagnosis must be able to find a larger effect than expected), physical signs kept.
+_EFFECT_BOUNDS: dict[str, tuple[float, float]] = {
+    "coulomb_roll": (0.0, 0.05), "coulomb_gamma": (0.0, 0.2), "tubing_k_roll": (0.0, 1.0),
+    "dI_A": (-0.02, 0.02), "dk_G": (-0.5, 0.5), "tau_c": (0.0, 0.03), "T_d": (0.0, 0.08),
+    "blowing_wn": (5.0, 2000.0), "dC_pd_dcmu": (-0.5, 0.5), "dD_gd_dcmu": (-2.0, 2.0),
+    "hysteresis_phi": (-0.9, 5.0), "hysteresis_gamma": (-0.9, 5.0), "bend_phi": (-10.0, 10.0),
+    "bend_gamma": (-20.0, 20.0), "sensor_lag": (0.0, 0.03), "accel_scale": (-0.5, 0.5),
+}
+
+
+def effect_fields(name: str | None) -> tuple[str, ...]:
+    """The fitted fields of effect ``name`` (its magnitude fields; shapes stay at their
+    defaults)."""
+    return () if name is None else tuple(EFFECTS[name].magnitude_fields)
+
+
+def effect_starts(name: str) -> tuple[dict[str, float], ...]:
+    """Starting points of a full candidate fit: near zero and at the typical value."""
+    typ = dict(EFFECTS[name].typical)
+    if name == "blowing_second_order":
+        return ({"blowing_wn": 2.0 * typ["blowing_wn"]}, {"blowing_wn": 0.5 * typ["blowing_wn"]})
+    return ({k: 0.1 * v for k, v in typ.items()}, {k: float(v) for k, v in typ.items()})
+
+
+def effect_start(name: str) -> dict[str, float]:
+    """Starting values of an effect's fields: a small fraction of the typical value
+    (off the boundary, where a one-sided derivative would be needed), the typical
+    value for a second-order blowing response (whose "off" is wn -> infinity)."""
+    typ = dict(EFFECTS[name].typical)
+    if name == "blowing_second_order":
+        return {"blowing_wn": 2.0 * typ["blowing_wn"]}
+    return {k: 0.1 * v for k, v in typ.items()}
+
+
+def _effect_scale(f: str, name: str) -> float:
+    typ = dict(EFFECTS[name].typical)
+    return max(abs(typ.get(f, 1.0)), 1e-6)
+
+
+@dataclass(frozen=True)
+class RefitResult:
+    """One refit.
+
+    Attributes
+    ----------
+    effect : str or None
+    theta : ndarray
+        Packed model parameters (all of ``PACKED_NAMES``).
+    values : dict
+        Fitted effect fields [their units].
+    ics : dict
+        run_id -> (4,) initial conditions of the free runs.
+    chi2 : float
+        Sum of squared normalised residuals.
+    n : int
+        Number of residuals.
+    n_params : int
+        Fitted parameters (globals + effect + initial conditions).
+    cov_effect : ndarray
+        White-noise covariance of the effect fields (unscaled by colour).
+    converged : bool
+    nfev : int
+    """
+
+    effect: str | None
+    theta: np.ndarray
+    values: Mapping[str, float]
+    ics: Mapping[str, np.ndarray]
+    chi2: float
+    n: int
+    n_params: int
+    cov_effect: np.ndarray
+    converged: bool
+    nfev: int
+
+    def effects(self) -> Effects:
+        return Effects(**dict(self.values)) if self.values else Effects()
+
+
+class GapProblem:
+    """Residuals of the model (base + optional effect) on a set of runs."""
+
+    def __init__(self, data: GapData, tables: StaticTables, theta: np.ndarray, effect: str | None,
+                 vary: Sequence[str], effect_values: Mapping[str, float] | None = None):
+        self.data = data
+        self.tables = tables
+        self.theta0 = np.array(theta, float)
+        self.effect = effect
+        self.efields = effect_fields(effect)
+        self.evalues0 = dict(effect_values or {})
+        self.vary_names = tuple(vary)
+        self.vary = [PACKED_NAMES.index(n) for n in self.vary_names]
+        self.nf = len(data.free)
+        self.prob = (_Problem(list(data.free), tables, self.theta0, self.vary, FREE_CHANNELS, [], 0,
+                              Effects().kernel_array()) if self.nf else None)
+        self.pk = tables.packed()
+        self.n_g = len(self.vary)
+        self.n_e = len(self.efields)
+        self.n_x = self.n_g + self.n_e + 4 * self.nf
+
+    # -- x <-> pieces ----------------------------------------------------------------
+    def split(self, x: np.ndarray) -> tuple[np.ndarray, Effects, np.ndarray]:
+        th = self.theta0.copy()
+        th[self.vary] = x[: self.n_g]
+        vals = dict(self.evalues0)
+        vals.update({f: float(v) for f, v in zip(self.efields, x[self.n_g: self.n_g + self.n_e])})
+        eff = Effects(**vals) if vals else Effects()
+        ic = x[self.n_g + self.n_e:].reshape(self.nf, 4)
+        return th, eff, ic
+
+    # -- model outputs -----------------------------------------------------------------
+    def free_outputs(self, th: np.ndarray, eff: Effects, ic: np.ndarray, thetas: np.ndarray | None = None) -> np.ndarray:
+        """(m, N_total, 2) predicted phi, gamma (sensor effects applied)."""
+        p = self.prob
+        p.eff = eff.kernel_array()
+        ths = th[None, :] if thetas is None else thetas
+        out = p.simulate(np.ascontiguousarray(ths), self.pk, p.x0s(ic, np.zeros(0)))
+        if eff.sensor_lag > 0.0:
+            for r in range(self.nf):
+                a, b = p.offsets[r], p.offsets[r + 1]
+                t = p.t_cat[a:b]
+                for m in range(out.shape[0]):
+                    ph, ga, _ = apply_sensor_effects(eff, t, out[m, a:b, 0], out[m, a:b, 1], out[m, a:b, 0])
+                    out[m, a:b, 0], out[m, a:b, 1] = ph, ga
+        return out
+
+    def free_residual(self, th, eff, ic) -> np.ndarray:
+        p = self.prob
+        return (p.y - self.free_outputs(th, eff, ic)[0]) * p.w
+
+    def step_predictions(self, th: np.ndarray, eff: Effects) -> list[np.ndarray]:
+        """Per step run, the model's (N, 2) moment increments after the best gain and
+        offset per channel over the compared window."""
+        out = []
+        for s in self.data.step:
+            tr = simulate_locked(th, self.tables, s.t, s.phi, s.gamma, s.cmu, effects=eff)
+            m = np.column_stack([tr.M_phi_A, tr.M_gamma_A])
+            m = m - m[: max(1, int(np.searchsorted(s.t, s.t_step)) - 2)].mean(axis=0)
+            pred = np.empty_like(m)
+            for c in range(2):
+                A = np.column_stack([m[s.win, c], np.ones(s.win.size)])
+                coef, *_ = np.linalg.lstsq(A, s.y[s.win, c], rcond=None)
+                pred[:, c] = coef[0] * m[:, c] + coef[1]
+            out.append(pred)
+        return out
+
+    def step_residual(self, th, eff) -> np.ndarray:
+        if not self.data.step:
+            return np.zeros((0, 2))
+        preds = self.step_predictions(th, eff)
+        return np.concatenate([(s.y[s.win] - p[s.win]) / s.sigma for s, p in zip(self.data.step, preds)])
+
+    def residual(self, x: np.ndarray) -> np.ndarray:
+        th, eff, ic = self.split(x)
+        parts = []
+        if self.nf:
+            parts.append(self.free_residual(th, eff, ic).ravel())
+        if self.data.step:
+            parts.append(self.step_residual(th, eff).ravel())
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    # -- Jacobian: only the parts a parameter touches are recomputed -------------------
+    def jac(self, x: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        th, eff, ic = self.split(x)
+        nfree = self.prob.y.size if self.nf else 0
+        r_free = self.free_residual(th, eff, ic).ravel() if self.nf else np.zeros(0)
+        r_step = self.step_residual(th, eff).ravel()
+        J = np.zeros((nfree + r_step.size, self.n_x))
+        if self.nf and self.n_g:
+            thetas = np.repeat(th[None, :], self.n_g, axis=0)
+            for j, idx in enumerate(self.vary):
+                thetas[j, idx] += steps[j]
+            outs = self.free_outputs(th, eff, ic, thetas)
+            for j in range(self.n_g):
+                rj = ((self.prob.y - outs[j]) * self.prob.w).ravel()
+                J[:nfree, j] = (rj - r_free) / steps[j]
+        for j, name in enumerate(self.vary_names):
+            if self.data.step and name in ("tau_l", "tau_n"):
+                thp = th.copy()
+                thp[self.vary[j]] += steps[j]
+                J[nfree:, j] = (self.step_residual(thp, eff).ravel() - r_step) / steps[j]
+        for k, f in enumerate(self.efields):
+            j = self.n_g + k
+            xp = x.copy()
+            xp[j] += steps[j]
+            thp, effp, icp = self.split(xp)
+            if self.nf:
+                J[:nfree, j] = (self.free_residual(thp, effp, icp).ravel() - r_free) / steps[j]
+            if self.data.step:
+                J[nfree:, j] = (self.step_residual(thp, effp).ravel() - r_step) / steps[j]
+        if self.nf:
+            p = self.prob
+            pk = self.pk
+            p.eff = eff.kernel_array()
+            for r in range(self.nf):
+                a, b = p.offsets[r], p.offsets[r + 1]
+                ra = r_free.reshape(-1, 2)[a:b]
+                for k in range(4):
+                    j = self.n_g + self.n_e + 4 * r + k
+                    icp = ic[r].copy()
+                    icp[k] += steps[j]
+                    yr = p.simulate_run(r, th, pk, p.x0_run(r, icp, np.zeros(0)))
+                    if eff.sensor_lag > 0.0:
+                        ph, ga, _ = apply_sensor_effects(eff, p.t_cat[a:b], yr[:, 0], yr[:, 1], yr[:, 0])
+                        yr = np.column_stack([ph, ga])
+                    rr = (p.y[a:b] - yr) * p.w[a:b]
+                    Jr = np.zeros((self.prob.y.shape[0], 2))
+                    Jr[a:b] = (rr - ra) / steps[j]
+                    J[:nfree, j] = Jr.ravel()
+        return J
+
+
+@dataclass
+class _Sol:
+    x: np.ndarray
+    fun: np.ndarray
+    jac: np.ndarray
+    status: int
+    nfev: int
+
+
+def _lm(fun, jac, x0, lo, hi, scale, max_iter: int) -> _Sol:
+    """Levenberg-Marquardt on the normal equations with the step clipped to the bounds.
+
+    The problems here have a few tens of parameters and tens of thousands of
+    residuals: the normal equations are tiny, so this costs one Jacobian per iteration
+    and nothing else (scipy's bounded trust-region method spends more time in the SVD of
+    the tall Jacobian than in the simulator)."""
+    x = np.clip(np.asarray(x0, float), lo, hi)
+    r = fun(x)
+    cost = float(r @ r)
+    mu = 1e-3
+    nfev = 1
+    status = 0
+    J = jac(x)
+    for _ in range(max_iter):
+        Js = J * scale
+        H = Js.T @ Js
+        g = Js.T @ r
+        d = np.diag(H).copy()
+        d[d <= 0] = 1.0
+        improved = False
+        for _try in range(8):
+            try:
+                dz = np.linalg.solve(H + mu * np.diag(d), -g)
+            except np.linalg.LinAlgError:
+                dz = -np.linalg.lstsq(H + mu * np.diag(d), g, rcond=None)[0]
+            xn = np.clip(x + dz * scale, lo, hi)
+            rn = fun(xn)
+            nfev += 1
+            cn = float(rn @ rn)
+            if np.isfinite(cn) and cn < cost:
+                rel = (cost - cn) / max(cost, 1e-300)
+                x, r, cost = xn, rn, cn
+                mu = max(mu / 3.0, 1e-9)
+                improved = True
+                break
+            mu *= 4.0
+        if not improved:
+            status = 2  # no downhill step left: at a minimum (to the model's resolution)
+            break
+        J = jac(x)
+        if rel < 1e-7:
+            status = 1
+            break
+    return _Sol(x=x, fun=r, jac=J, status=status, nfev=nfev)
+
+
+def _vary_for(data: GapData) -> tuple[str, ...]:
+    names: list[str] = []
+    if data.free:
+        names += list(FREE_FIT_NAMES)
+    if data.step:
+        names += ["tau_l", "tau_n"]
+    return tuple(names)
+
+
+def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, effect: str | None = None,
+          ics: Mapping[str, Any] | None = None, start: Mapping[str, float] | None = None,
+          max_nfev: int = 20, vary: Sequence[str] | None = None, fix_globals: bool = False,
+          horizons: Sequence[float] = (1.0,)) -> RefitResult:
+    """Refit the base model (``effect=None``) or the base model plus ``effect`` to ``data``.
+
+    Parameters
+    ----------
+    data : GapData
+        Runs to fit.
+    tables : StaticTables
+        Static tables (held).
+    base : ModelParams or packed vector
+        Starting (warm) parameters; everything not varied is held there.
+    effect : str, optional
+        Name of the effect (a key of ``EFFECTS``) whose magnitude fields are fitted.
+    ics : mapping, optional
+        run_id -> starting initial conditions of free runs (default: from the data).
+    start : mapping, optional
+        Starting values of the effect fields (default :func:`effect_start`).
+    max_nfev : int
+        Iteration limit.
+    vary : sequence of str, optional
+        Global parameters fitted (default: the free-fit eight with free runs, tau_l
+        and tau_n with step runs).
+    fix_globals : bool
+        Hold the globals and the effect (only the initial conditions are fitted): the
+        held-out evaluation of a model fitted elsewhere.
+    horizons : sequence of float
+        Fractions of each free run fitted in turn (as in the free fit: divergent motion
+        makes the output-error cost multimodal, the first part of a run keeps the start
+        in the right basin); the last is always the whole run.
+    """
+    horizons = tuple(h for h in horizons if h < 1.0) + (1.0,)
+    if len(horizons) > 1 and data.free:
+        x_ics = dict(ics or {})
+        vals = dict(start or {})
+        th = base
+        for h in horizons[:-1]:
+            head = GapData(tuple(d.head(h) for d in data.free), data.step, data.free_noise)
+            r = refit(head, tables, th, effect, ics=x_ics, start=vals or None, max_nfev=max_nfev, vary=vary,
+                      fix_globals=fix_globals)
+            th, x_ics, vals = r.theta, dict(r.ics), dict(r.values)
+        return refit(data, tables, th, effect, ics=x_ics, start=vals or None, max_nfev=max_nfev, vary=vary,
+                     fix_globals=fix_globals)
+    theta = pack_params(base) if isinstance(base, ModelParams) else np.asarray(base, float)
+    vary = () if fix_globals else tuple(vary if vary is not None else _vary_for(data))
+    efields = effect_fields(effect)
+    evals = dict(effect_start(effect) if effect else {})
+    evals.update(start or {})
+    prob = GapProblem(data, tables, theta, None if fix_globals else effect, vary,
+                      effect_values=evals if fix_globals else None)
+    P = default_parameters(ModelParams(**{n: float(v) for n, v in zip(PACKED_NAMES, theta)}))
+    lo = [P[n].min for n in vary]
+    hi = [P[n].max for n in vary]
+    x0 = [float(theta[PACKED_NAMES.index(n)]) for n in vary]
+    scale = [max(abs(v), _SCALE.get(n, 1e-3)) for n, v in zip(vary, x0)]
+    steps = [1e-4 * s for s in scale]
+    if not fix_globals:
+        for f in efields:
+            b = _EFFECT_BOUNDS.get(f, (-np.inf, np.inf))
+            lo.append(b[0])
+            hi.append(b[1])
+            x0.append(float(np.clip(evals[f], b[0], b[1])))
+            sc = _effect_scale(f, effect)
+            scale.append(sc)
+            steps.append(1e-3 * sc if f not in ("tau_c", "T_d") else 2e-4)
+    for d in data.free:
+        v = np.asarray((ics or {}).get(d.run_id, d.x0), float)
+        x0 += list(v)
+        lo += [-np.inf] * 4
+        hi += [np.inf] * 4
+        scale += list(_NUISANCE_SCALE)
+        steps += list(_IC_STEPS)
+    lo, hi, scale, steps = (np.asarray(a, float) for a in (lo, hi, scale, steps))
+    x0 = np.clip(np.asarray(x0, float), lo + 1e-9 * scale, hi - 1e-9 * scale)
+    # one-sided steps must stay inside the bounds
+    steps = np.where(x0 + steps > hi, -steps, steps)
+    if prob.n_x == 0:
+        r = prob.residual(x0)
+        return RefitResult(effect, theta, {f: evals[f] for f in efields}, {}, float(r @ r), int(r.size), 0,
+                           np.zeros((0, 0)), True, 0)
+    sol = _lm(prob.residual, lambda v: prob.jac(v, np.where(v + steps > hi, -np.abs(steps), np.abs(steps))),
+              x0, lo, hi, scale, max_nfev)
+    x = sol.x
+    th, eff, ic = prob.split(x)
+    r = sol.fun
+    cov_e = np.zeros((len(efields), len(efields)))
+    if efields and not fix_globals:
+        J = sol.jac
+        try:
+            C = np.linalg.pinv(J.T @ J)
+            ie = np.arange(prob.n_g, prob.n_g + prob.n_e)
+            cov_e = C[np.ix_(ie, ie)]
+        except np.linalg.LinAlgError:
+            cov_e = np.full((len(efields), len(efields)), np.nan)
+    values = {f: float(getattr(eff, f)) for f in efields} if not fix_globals else {f: float(evals[f]) for f in efields}
+    return RefitResult(
+        effect=effect, theta=th, values=values,
+        ics={d.run_id: ic[i].copy() for i, d in enumerate(data.free)},
+        chi2=float(r @ r), n=int(r.size), n_params=int(prob.n_x), cov_effect=cov_e,
+        converged=bool(sol.status > 0), nfev=int(sol.nfev),
+    )
+
+
+def residuals_by_run(data: GapData, tables: StaticTables, fit: RefitResult) -> dict[str, np.ndarray]:
+    """Normalised residuals (y - model) / sigma of every run under ``fit``: run_id ->
+    (N, 2) (free: phi, gamma over the whole free segment; step: M_phi, M_gamma over the
+    compared window)."""
+    prob = GapProblem(data, tables, fit.theta, None, ())
+    eff = fit.effects()
+    out: dict[str, np.ndarray] = {}
+    if data.free:
+        ic = np.vstack([fit.ics.get(d.run_id, d.x0) for d in data.free])
+        R = prob.free_residual(fit.theta, eff, ic)
+        for r, d in enumerate(data.free):
+            out[d.run_id] = R[prob.prob.offsets[r]: prob.prob.offsets[r + 1]]
+    if data.step:
+        for s, p in zip(data.step, prob.step_predictions(fit.theta, eff)):
+            out[s.run_id] = (s.y[s.win] - p[s.win]) / s.sigma
+    return out
+
+
+def predictions_by_run(data: GapData, tables: StaticTables, fit: RefitResult) -> dict[str, np.ndarray]:
+    """Model outputs (unnormalised) on every run, same shapes as :func:`residuals_by_run`."""
+    res = residuals_by_run(data, tables, fit)
+    out = {}
+    for d in data.free:
+        out[d.run_id] = d.y - res[d.run_id] * d.sigma
+    for s in data.step:
+        out[s.run_id] = s.y[s.win] - res[s.run_id] * s.sigma
+    return out
+

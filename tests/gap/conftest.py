@@ -1,0 +1,49 @@
+"""Campaigns for the gap tests: the small test day with 4 free runs and 3 step runs,
+one unmodelled effect switched on at a clearly detectable magnitude (fixed seeds)."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import pytest
+
+
+def gap_spec(small_plan: dict, effects: dict | None = None):
+    from ftbsysid.datasets import CampaignSpec
+
+    d = copy.deepcopy(small_plan)
+    d["plan"]["n_free"] = 4
+    d["plan"]["step_cmu"] = [[0.0, 0.02], [0.0, -0.02], [-0.01, 0.01]]
+    if effects:
+        d["effects"] = effects
+    return CampaignSpec.from_dict(d)
+
+
+def _make(tmp_path_factory: pytest.TempPathFactory, plan: dict, name: str, effects: dict | None,
+          seed: int = 5) -> Path:
+    from ftbsysid.datasets import make_campaign
+
+    out = tmp_path_factory.mktemp(name)
+    make_campaign(out, seed=seed, spec=gap_spec(plan, effects), truth_series=False)
+    return out
+
+
+@pytest.fixture(scope="session")
+def null_campaign(tmp_path_factory, small_plan):
+    return _make(tmp_path_factory, small_plan, "gap_null", None)
+
+
+@pytest.fixture(scope="session")
+def dead_time_campaign(tmp_path_factory, small_plan):
+    return _make(tmp_path_factory, small_plan, "gap_td", {"T_d": 0.02})
+
+
+@pytest.fixture(scope="session")
+def gravity_campaign(tmp_path_factory, small_plan):
+    return _make(tmp_path_factory, small_plan, "gap_kg", {"dk_G": 0.05})
+
+
+@pytest.fixture(scope="session")
+def coulomb_campaign(tmp_path_factory, small_plan):
+    return _make(tmp_path_factory, small_plan, "gap_cg", {"coulomb_gamma": 0.004})

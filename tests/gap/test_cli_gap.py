@@ -1,0 +1,32 @@
+"""`ftbsysid gap` end to end: the JSON document's shape, from a fit document given by hand."""
+
+from __future__ import annotations
+
+import json
+
+from typer.testing import CliRunner
+
+from ftbsysid.datasets import load_truth
+from ftbsysid.model.effects import EFFECTS
+
+
+def test_gap_cli_writes_findings_candidates_verdict(gravity_campaign, tmp_path):
+    from ftbsysid.cli import app
+
+    m = load_truth(gravity_campaign).spec.model.to_dict()
+    fit = tmp_path / "fit.json"
+    fit.write_text(json.dumps({"parameters": {k: {"value": v} for k, v in m.items()}}))
+    out = tmp_path / "gap.json"
+    r = CliRunner().invoke(app, ["gap", str(gravity_campaign), "--fit", str(fit), "--candidates",
+                                 "cancellation_gravity,tubing_stiffness_roll", "--json", str(out), "-q"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(out.read_text())
+    assert {"findings", "candidates", "verdict", "untestable", "shrink"} <= set(doc)
+    assert doc["verdict"]["effect"] in set(EFFECTS) | {"none", "unexplained"}
+    assert [c["name"] for c in doc["candidates"]] == ["cancellation_gravity"]
+    assert "tubing_stiffness_roll" in doc["untestable"]
+    # the static tables come from the campaign here, the residual gravity is large: a gap
+    assert doc["findings"] and doc["findings"][0]["significant"]
+    # nothing the user gave is overwritten
+    r2 = CliRunner().invoke(app, ["gap", str(gravity_campaign), "--fit", str(fit), "--json", str(fit), "-q"])
+    assert r2.exit_code == 2

@@ -1,0 +1,133 @@
+"""Parts of the gap diagnosis that need no refit: testability, localisation, the sparse
+hint, the campaign spec's effects section and the CLI's input errors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import ftbsysid
+from ftbsysid.datasets import BadSpec, CampaignSpec, load_truth
+from ftbsysid.gap import candidates as cand
+from ftbsysid.gap.candidates import p_value
+from ftbsysid.gap.data import gap_data, inflation
+from ftbsysid.gap.residuals import localise
+from ftbsysid.gap.sindy import sparse_hint
+from ftbsysid.model import StaticTables
+
+
+@pytest.fixture(scope="module")
+def null_data(null_campaign):
+    return gap_data(ftbsysid.load_campaign(null_campaign)), load_truth(null_campaign)
+
+
+def test_untestable_effects_are_named_with_the_reason(null_data):
+    data, truth = null_data
+    tables = truth.tables()  # covers phi +-110, gamma +-35 deg: wider than any free run
+    assert max(abs(d.eq["phi"]).max() for d in data.free) < math.radians(40)
+    assert "40 deg" in cand.testability("tubing_stiffness_roll", data, tables)
+    assert "range" in cand.testability("static_extrapolation", data, tables)
+    assert "gamma_dd" in cand.testability("accel_scale", data, tables)
+    assert cand.testability("blowing_dependent_damping", data, tables) is not None  # free runs unblown
+    assert cand.testability("blowing_dead_time", data, tables) is None  # the step runs show it
+    assert cand.testability("coulomb_friction_gamma", data, tables) is None
+    # a table narrower than the free motion (gamma +-10 deg) makes the extrapolation testable
+    narrow = StaticTables.from_function(truth.spec.aero.gamma_moment, np.radians(np.arange(-30, 31, 5.0)),
+                                        np.radians(np.arange(-10, 11, 5.0)), np.array([0.0, 0.02]))
+    assert cand.testability("static_extrapolation", data, narrow) is None
+
+
+def test_localise_finds_an_injected_residual_where_it_was_put(null_data):
+    data, _ = null_data
+    rng = np.random.default_rng(0)
+    res = {rid: rng.standard_normal((d.t.size, 2)) for rid, d in ((d.run_id, d) for d in data.free)}
+    res.update({s.run_id: rng.standard_normal((s.win.size, 2)) for s in data.step})
+    found, _ = localise(data, res)
+    assert not any(f.significant for f in found)  # white unit noise: nothing
+    # a gap only at |gamma| >= 20 deg in the gamma channel, 3 x the noise
+    for d in data.free:
+        m = np.abs(d.eq["gamma"]) >= math.radians(20)
+        res[d.run_id][m, 1] *= 3.0
+    found, summary = localise(data, res)
+    top = next(f for f in found if f.significant)
+    assert top.channel == "gamma"
+    assert top.key in ("state:gamma_abs:20-inf",) or top.kind == "state", top
+    assert any(f.key == "state:gamma_abs:20-inf" and f.significant for f in found)
+    assert not any(f.significant and f.channel == "phi" for f in found)
+    assert summary["gamma"]["rms_ratio"] > 1.2
+
+
+def test_sparse_hint_recovers_a_friction_like_term(null_data):
+    data, _ = null_data
+    res = {}
+    for d in data.free:
+        dt = d.t[1] - d.t[0]
+        acc = -0.8 * np.tanh(d.eq["gamma_d"] / 0.02)  # missing gamma_dd [rad/s^2]
+        e = np.cumsum(np.cumsum(acc) * dt) * dt
+        r = np.zeros((d.t.size, 2))
+        r[:, 1] = e / d.sigma[1]
+        res[d.run_id] = r
+    for s in data.step:
+        res[s.run_id] = np.zeros((s.win.size, 2))
+    hint = sparse_hint(data, res)
+    terms = hint["gamma"]["terms"]
+    # in these divergent runs phi and gamma move together (phi_d and gamma_d share their
+    # sign almost always), so the hint may name either rate's sign: the *form*
+    # (Coulomb-like sign terms, their sum the right size) is what it must find
+    signs = {k: v for k, v in terms.items() if k.startswith("sign(")}
+    assert signs and set(signs) == set(terms), terms
+    assert sum(signs.values()) == pytest.approx(-0.8, rel=0.2)
+    assert hint["gamma"]["r2"] > 0.8
+    assert len(terms) <= 4
+
+
+def test_inflation_of_white_and_coloured_noise():
+    rng = np.random.default_rng(1)
+    w = rng.standard_normal(5000)
+    assert inflation(w) < 1.2
+    ar = np.zeros(5000)
+    for i in range(1, 5000):  # AR(1), rho = 0.8: inflation (1 + rho) / (1 - rho) = 9
+        ar[i] = 0.8 * ar[i - 1] + w[i]
+    assert 5.0 < inflation(ar) < 12.0
+
+
+def test_boundary_p_value_is_half_the_chi2():
+    from scipy import stats
+
+    assert p_value("blowing_dead_time", 4.0, 1)[0] == pytest.approx(0.5 * stats.chi2.sf(4.0, 1))
+    assert p_value("cancellation_gravity", 4.0, 1)[0] == pytest.approx(stats.chi2.sf(4.0, 1))
+    assert p_value("blowing_dead_time", -1.0, 1)[0] == 1.0
+
+
+def test_spec_effects_section_round_trips():
+    spec = CampaignSpec.from_dict({"effects": {"T_d": 0.005}})
+    assert spec.effects.T_d == 0.005 and spec.effects.active() == ("blowing_dead_time",)
+    assert spec.to_dict()["effects"]["T_d"] == 0.005
+    assert CampaignSpec().updated(spec.to_dict()).effects == spec.effects
+    with pytest.raises(BadSpec, match="T_d"):
+        CampaignSpec.from_dict({"effects": {"T_d": -1.0}})
+    with pytest.raises(BadSpec, match="bogus"):
+        CampaignSpec.from_dict({"effects": {"bogus": 1.0}})
+
+
+def test_cli_bad_candidate_and_effects_are_usage_errors(null_campaign, tmp_path):
+    from typer.testing import CliRunner
+
+    from ftbsysid.cli import app
+
+    r = CliRunner().invoke(app, ["gap", str(null_campaign), "--candidates", "warp_drive", "--fit",
+                                 str(_fit_doc(tmp_path, null_campaign))])
+    assert r.exit_code == 2 and "warp_drive" in r.output
+    r = CliRunner().invoke(app, ["datasets", "make", str(tmp_path / "x"), "--effects", "nonsense"])
+    assert r.exit_code == 2 and "nonsense" in r.output
+
+
+def _fit_doc(tmp_path, folder):
+    import json
+
+    m = load_truth(folder).spec.model.to_dict()
+    p = tmp_path / "fit.json"
+    p.write_text(json.dumps({"parameters": {k: {"value": v} for k, v in m.items()}}))
+    return p
