@@ -437,15 +437,11 @@ def gap(
         if augmented is not None and res.augmented is not None:
             _write_json(augmented, res.augmented)
         if report_out is not None:
-            import base64
-            import html as _html
+            from ftbsysid.reports.html import render_gap_report, write_html
 
-            figs = "".join(f'<img alt="{_html.escape(k)}" src="data:image/png;base64,{base64.b64encode(v).decode()}">'
-                           for k, v in res.figures_png().items())
-            from ftbsysid._util import atomic_write_text
-
-            atomic_write_text(report_out, "<!doctype html><meta charset='utf-8'><title>gap diagnosis</title>"
-                              f"<pre>{_html.escape(res.report())}</pre>{figs}\n")
+            write_html(report_out, render_gap_report(res, camp))
+            if not quiet:
+                typer.echo(f"report: {report_out}")
         return EXIT_OK
 
     raise typer.Exit(_run(go))

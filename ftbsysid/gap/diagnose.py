@@ -14,8 +14,9 @@ withheld runs (:mod:`ftbsysid.gap.candidates`) and gives a verdict:
 * ``"unexplained"``: a gap is there but no candidate explains it; the sparse regression
   (:mod:`ftbsysid.gap.sindy`) hints at the missing term.
 
-Two candidates tie when the runner-up also explains the gap and its held-out chi-square
-is within noise (``tie_z``) or within ``tie_tolerance`` of the gap the winner leaves.
+Two candidates tie when the runner-up also explains the gap and its held-out gain is
+within noise of the winner's (a paired test on the same held-out samples, ``tie_z``) or
+within ``tie_tolerance`` of the gap the winner leaves.
 """
 
 from __future__ import annotations
@@ -75,8 +76,8 @@ class GapSettings:
         Fraction of the gap the winner leaves (held-out chi-square above noise) within
         which a runner-up ties [-].
     tie_z : float
-        ... or within this many noise standard deviations of a chi-square difference
-        (``sqrt(2 n c)``, c the noise colour) [-].
+        ... or within this many standard deviations of the paired difference of the two
+        held-out chi-squares (``2 sqrt(c sum (r_a - r_b)^2)``, c the noise colour) [-].
     use_steps : bool
         Include the step runs (moment increments).
     horizons : tuple of float
@@ -277,12 +278,17 @@ class GapDiagnosis:
         n_ho = int(sum(v.size for v in base_ho.values()))
         rms_b = channel_rms(data, base_ho)
         scores = []
+        aff_gap: dict[str, tuple[float, int]] = {}
+        affected: dict[str, set[str]] = {}
         for n in testable:
             ho = held.get(n, {})
             # held-out score on the runs the effect can change at all: on the others the
             # two models differ only by the refit's own scatter, which in a large free-run
             # misfit would drown a step-run effect (or invent one)
             aff = _affected_runs(data, tables, base_full, n)
+            affected[n] = aff
+            aff_gap[n] = (float(sum(np.sum(v ** 2) - v.size for r, v in base_ho.items() if r in aff)),
+                          int(sum(v.size for r, v in base_ho.items() if r in aff)))
             chi = float(sum(np.sum(v ** 2) for r, v in ho.items() if r in aff))
             gain = float(sum(np.sum(v ** 2) for r, v in base_ho.items() if r in aff)) - chi
             k = len(effect_fields(n))
@@ -310,9 +316,21 @@ class GapDiagnosis:
             # a tie: the runner-up's held-out chi-square is within what noise alone moves
             # a chi-square difference by (tie_z standard deviations of 2 n_eff) or within
             # tie_tolerance of the gap the winner leaves
-            left = max(chi_b - n_ho - w.heldout_gain, 0.0)  # the gap the winner leaves
-            tol = max(s.tie_z * math.sqrt(2.0 * n_ho * colour), s.tie_tolerance * left)
-            ties = [c.name for c in winners[1:] if w.heldout_gain - c.heldout_gain <= tol]
+            gap_w, _n_w = aff_gap[w.name]
+            left = max(gap_w - w.heldout_gain, 0.0)  # the gap the winner leaves where it acts
+
+            def paired_sd(c: CandidateScore) -> float:
+                # sd of the difference of two held-out chi-squares on the same data:
+                # r_a^2 - r_b^2 = (r_a - r_b)(r_a + r_b), with r ~ unit noise about 2 sqrt(sum (r_a - r_b)^2)
+                d2 = 0.0
+                for r in set(affected[w.name]) | set(affected[c.name]):
+                    ra = held[w.name][r] if r in affected[w.name] else base_ho[r]
+                    rb = held[c.name][r] if r in affected[c.name] else base_ho[r]
+                    d2 += float(np.sum((ra - rb) ** 2))
+                return 2.0 * math.sqrt(d2 * colour)
+
+            ties = [c.name for c in winners[1:]
+                    if w.heldout_gain - c.heldout_gain <= max(s.tie_z * paired_sd(c), s.tie_tolerance * left)]
             reason = (f"{w.name} closes {100 * w.gap_closed:.0f} % of the held-out gap above noise "
                       f"(held-out chi2 -{w.heldout_gain:.0f} noise units, LR p = {w.p_value:.1e})")
             if ties:

@@ -208,6 +208,16 @@ def render_free_report(free: Any, campaign: Any, static: Any = None, *, step: An
     return render_sections(title, secs, _subtitle(campaign.runs, free.result.provenance))
 
 
+def render_gap_report(gap: Any, campaign: Any, *, title: str = "gap diagnosis", command: str = "") -> str:
+    """The HTML report of a gap diagnosis (``gap --report``)."""
+    from ftbsysid.reports.sections import gap_section
+
+    prov = Provenance.collect([r.meta.path for r in campaign.runs], command=command or None)
+    secs: list[Section | None] = [gap_section(gap), data_quality_section(campaign.runs, campaign.bad),
+                                  provenance_section(prov, command)]
+    return render_sections(title, secs, _subtitle(campaign.runs, prov))
+
+
 def write_html(path: str | Path, text: str) -> Path:
     """Write a rendered report atomically."""
     from ftbsysid._util import atomic_write_text

@@ -308,3 +308,47 @@ def provenance_section(prov: Any, command: str = "") -> Section:
         Text(f"ftbsysid {prov.version}, {prov.created_utc}; command: {command or prov.command}"),
         Table(("input", "SHA-256"), tuple((str(p), str(h)) for p, h in prov.inputs), left=2),
     ))
+
+
+def gap_section(gap: Any) -> Section:
+    """The sim-to-real gap diagnosis (:class:`ftbsysid.gap.GapResult`): verdict, where the
+    residual exceeds the noise, the ranked candidates, what cannot be tested here, and
+    the held-out residuals before and after the winner."""
+    import base64
+
+    v = gap.verdict
+    effect = str(v.get("effect", ""))
+    ok = effect not in ("unexplained",)
+    text = f"Verdict: {effect}" + (f" (ties with {', '.join(v['ties'])})" if v.get("ties") else "") + \
+        (f". {v['reason']}" if v.get("reason") else "")
+    blocks: list[Any] = [Text(text, "verdict" if ok else "verdict no")]
+    pars = v.get("parameters") or {}
+    if pars:
+        blocks.append(Table(("parameter", "value", "+-sigma"),
+                            tuple((n, _g(e.get("value")), _g(e.get("stderr"))) for n, e in pars.items()),
+                            caption="Fitted parameters of the winning effect [SI]."))
+    sig = [f for f in gap.findings if f.significant]
+    rows = tuple((f.channel, f.kind, f.region, _f(f.ratio, 2), f"{f.p_value:.1e}", ", ".join(f.runs[:3]))
+                 for f in (sig or list(gap.findings))[:10])
+    if rows:
+        blocks.append(Table(("channel", "kind", "region", "rms/noise", "p", "runs"), rows,
+                            caption=f"Where the residual exceeds the noise floor ({len(sig)} significant findings).",
+                            left=3, text=(5,)))
+    if gap.candidates:
+        blocks.append(Table(
+            ("rank", "candidate", "held-out gain", "gap closed", "dAIC", "p", "parameters", "explains"),
+            tuple((str(c.rank), c.name, _g(c.heldout_gain, 4), f"{100 * c.gap_closed:.0f} %", _g(c.d_aic, 4),
+                   f"{c.p_value:.1e}", ", ".join(f"{k} = {_g(e.get('value'))}" for k, e in c.parameters.items()),
+                   "yes" if c.qualifies else "")
+                  for c in gap.candidates),
+            caption="Candidates refitted and scored on runs withheld from the refit (gain in noise units).",
+            left=2, text=(6,)))
+    if gap.untestable:
+        blocks.append(Items(tuple(f"{n}: {why}" for n, why in gap.untestable.items()), "note"))
+    if gap.sindy:
+        blocks.append(Items(tuple(f"hint ({ch}): {h['equation']} (R^2 {h['r2']:.2f})" for ch, h in gap.sindy.items()),
+                            "note"))
+    for name, data in gap.figures_png().items():
+        blocks.append(Figure(f"gap-{name}", base64.b64encode(data).decode("ascii"),
+                             f"gap diagnosis: {name}", "Held-out residuals in noise units, before and after the winner."))
+    return Section("gap", "Sim-to-real gap", tuple(blocks))

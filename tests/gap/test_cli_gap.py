@@ -16,11 +16,17 @@ def test_gap_cli_writes_findings_candidates_verdict(gravity_campaign, tmp_path):
     m = load_truth(gravity_campaign).spec.model.to_dict()
     fit = tmp_path / "fit.json"
     fit.write_text(json.dumps({"parameters": {k: {"value": v} for k, v in m.items()}}))
-    out = tmp_path / "gap.json"
+    out, html = tmp_path / "gap.json", tmp_path / "gap.html"
     r = CliRunner().invoke(app, ["gap", str(gravity_campaign), "--fit", str(fit), "--candidates",
-                                 "cancellation_gravity,tubing_stiffness_roll", "--json", str(out), "-q"])
+                                 "cancellation_gravity,tubing_stiffness_roll", "--json", str(out),
+                                 "--report", str(html), "-q"])
     assert r.exit_code == 0, r.output
     doc = json.loads(out.read_text())
+    # the report is the reports layer's page: its gap section, the figure, the ranking
+    page = html.read_text(encoding="utf-8")
+    assert 'id="gap"' in page, page[:2000]
+    assert "cancellation_gravity" in page and doc["verdict"]["effect"] in page
+    assert ('data-figure="gap-' in page) == bool(doc["figures"])
     assert {"findings", "candidates", "verdict", "untestable", "shrink"} <= set(doc)
     assert doc["verdict"]["effect"] in set(EFFECTS) | {"none", "unexplained"}
     assert [c["name"] for c in doc["candidates"]] == ["cancellation_gravity"]
