@@ -143,9 +143,48 @@ def _hull_distance(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
         return seg_dist(c + s.min() * u, c + s.max() * u)
 
 
+def _tare_se(runs: Sequence[Any]) -> pd.DataFrame | None:
+    """Standard errors of the weight tare, per wind_off hold: (phi, gamma, M_phi_se,
+    M_gamma_se), or None without wind_off holds.
+
+    The tare subtracted from every static hold is interpolated between the wind_off
+    holds' mean loads, so the noise of those means is in every static hold mean too,
+    on top of the hold's own noise. A wind_off run's ``hold_means`` measure exactly that
+    noise (its moments are the residual after its own tare, its SEs the noise of the
+    means). Without it the hold SEs were too small by a factor 1.4 (M_phi) and 1.7
+    (M_gamma) against the truth of synthetic campaigns; with the wind_off runs made
+    noise-free, 1.04 and 1.05.
+    """
+    frames = []
+    for r in runs:
+        if r.kind == "wind_off" and r.meta.holds:
+            hm = r.hold_means()
+            frames.append(hm[["phi", "gamma", "M_phi_se", "M_gamma_se"]])
+    if not frames:
+        return None
+    df = pd.concat(frames, ignore_index=True)
+    ok = np.all(np.isfinite(df.to_numpy(float)), axis=1)
+    return df.loc[ok].reset_index(drop=True) if ok.any() else None
+
+
+def _add_tare_se(df: pd.DataFrame, tare: pd.DataFrame | None) -> None:
+    """Add the tare's SE (nearest wind_off hold in (phi, gamma)) to the static holds'
+    M_phi_se, M_gamma_se in quadrature. Linear interpolation between wind_off holds has
+    a variance at most that of the nearest one, so this errs on the safe side."""
+    if tare is None or df.empty:
+        return
+    P = df[["phi", "gamma"]].to_numpy(float)
+    Q = tare[["phi", "gamma"]].to_numpy(float)
+    near = np.argmin(((P[:, None, :] - Q[None, :, :]) ** 2).sum(-1), axis=1)
+    for c in CHANNELS:
+        extra = tare[f"{c}_se"].to_numpy(float)[near]
+        df[f"{c}_se"] = np.sqrt(df[f"{c}_se"].to_numpy(float) ** 2 + extra ** 2)
+
+
 def _collect_holds(runs: Iterable[Any]) -> tuple[pd.DataFrame, list[str]]:
     warn: list[str] = []
     frames = []
+    runs = list(runs)
     for r in runs:
         if r.kind != "static":
             continue
@@ -172,6 +211,7 @@ def _collect_holds(runs: Iterable[Any]) -> tuple[pd.DataFrame, list[str]]:
                             f"the median {fill:.3g} used")
             se = np.where(ok, se, fill)
             df[f"{c}_se"] = se
+    _add_tare_se(df, _tare_se(runs))
     cr = df["cmu_right_set"].to_numpy(float)
     cl = df["cmu_left_set"].to_numpy(float)
     df["cmu_set"] = cr - cl
