@@ -235,3 +235,24 @@ def test_region_modes_complete_where_the_runs_go(built, tmp_path):
     db2 = load_static_database(db.save_hdf5(tmp_path / "s.h5"))
     for a, b in zip(modes, db2.region_modes(phi, gam)):
         np.testing.assert_allclose(a.delta, b.delta, atol=1e-12 * max(1e-300, np.abs(a.delta).max()))
+
+
+def test_hold_standard_errors_include_the_tare(built):
+    """Each static hold mean minus the true static moment, over its standard error.
+
+    The weight tare subtracted from a static hold is interpolated between wind_off hold
+    means, whose noise is about as large as the static hold's own: without it in the SE
+    the spread of z was 1.43 (M_phi) and 1.71 (M_gamma) on synthetic campaigns (1.04
+    and 1.05 with noise-free wind_off runs). With it, z must have a spread near 1: the
+    band 0.75 to 1.3 holds for honest SEs on the ~100 holds here and fails the old ones
+    for M_gamma (and, at 1.43, for M_phi)."""
+    from ftbsysid.fits.static import _collect_holds
+
+    camp, truth, _ = built
+    df, _ = _collect_holds(camp.runs)
+    tt = truth.tables()
+    true = np.array(tt.evaluate(df["phi"].to_numpy(), df["gamma"].to_numpy(), df["cmu"].to_numpy()))
+    for i, c in enumerate(("M_phi", "M_gamma")):
+        z = (df[c].to_numpy() - true[i]) / df[f"{c}_se"].to_numpy()
+        print(c, f"n {z.size} std z {np.std(z):.2f}")
+        assert 0.75 < np.std(z) < 1.3, c
