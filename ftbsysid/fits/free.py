@@ -619,7 +619,7 @@ class FreeFit:
     clock_offsets : bool
         Fit a time offset per run between the suspension computer's channels (gamma,
         gamma_dd) and the acquisition clock (default). The sync line aligns the clocks
-        to about 0.1 ms; the roll-coupling derivatives C_pd and C_gd are precise enough
+        to about 0.06 ms (one sigma, synthetic campaigns); the roll-coupling derivatives C_pd and C_gd are precise enough
         that such an offset moves them by one to two sigma, so it is estimated, with
         the alignment's own uncertainty as prior (:func:`clock_offset_sigma`), and its
         uncertainty enters theirs. The values are in ``extra["per_run"]``
