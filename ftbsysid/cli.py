@@ -406,6 +406,7 @@ def gap(
 
     def go() -> int:
         from ftbsysid.gap import GapDiagnosis, GapSettings
+        from ftbsysid.gap.data import GapDataError
 
         camp = _campaign(campaign)
         _guard([json_out, report_out, augmented], camp, [fit])
@@ -426,10 +427,9 @@ def gap(
             try:
                 res = GapDiagnosis(settings).fit(camp, base=base, holdout=holdout or None,
                                                  progress=lambda m: tick(0, 0, m))
-            except ValueError as e:
-                if type(e) is ValueError or e.__class__.__name__ == "GapDataError":
-                    raise BadGapInput(str(e)) from None
-                raise
+            except GapDataError as e:
+                # what the campaign or the options lack; numerical errors stay errors
+                raise BadGapInput(str(e)) from None
         if not quiet:
             typer.echo(_one_line_block(res.report()))
         if json_out is not None:

@@ -37,7 +37,7 @@ from ftbsysid.gap.candidates import (
     run_tasks,
     testability,
 )
-from ftbsysid.gap.data import GapData, gap_data, inflation
+from ftbsysid.gap.data import GapData, GapDataError, gap_data, inflation
 from ftbsysid.gap.refit import effect_fields, effect_start, effect_starts, residuals_by_run
 from ftbsysid.gap.residuals import Finding, _free_regions, _step_regions, localise
 from ftbsysid.model import ModelParams, StaticTables
@@ -239,7 +239,7 @@ class GapDiagnosis:
         if holdout:
             unknown = set(holdout) - set(data.run_ids)
             if unknown:
-                raise ValueError(f"--holdout: run(s) {sorted(unknown)} are not free or step runs of this campaign")
+                raise GapDataError(f"--holdout: run(s) {sorted(unknown)} are not free or step runs of this campaign")
         theta = pack_params(params)
         names = s.candidates if s.candidates is not None else tuple(EFFECTS)
         untestable = {n: why for n in names if (why := testability(n, data, tables))}

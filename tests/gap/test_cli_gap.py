@@ -36,3 +36,16 @@ def test_gap_cli_writes_findings_candidates_verdict(gravity_campaign, tmp_path):
     # nothing the user gave is overwritten
     r2 = CliRunner().invoke(app, ["gap", str(gravity_campaign), "--fit", str(fit), "--json", str(fit), "-q"])
     assert r2.exit_code == 2
+
+
+def test_gap_cli_unknown_holdout_is_a_usage_error(gravity_campaign, tmp_path):
+    """A --holdout run id the campaign does not have: one line, exit 2, no traceback."""
+    from ftbsysid.cli import app
+
+    m = load_truth(gravity_campaign).spec.model.to_dict()
+    fit = tmp_path / "fit.json"
+    fit.write_text(json.dumps({"parameters": {k: {"value": v} for k, v in m.items()}}))
+    r = CliRunner().invoke(app, ["gap", str(gravity_campaign), "--fit", str(fit), "--holdout", "run_9999",
+                                 "--candidates", "cancellation_gravity", "-q"])
+    assert r.exit_code == 2
+    assert "run_9999" in r.output and "Traceback" not in r.output
