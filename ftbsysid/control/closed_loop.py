@@ -93,13 +93,7 @@ def _closed_loop_into(th, pax, gax, cax, coef, k0, eff, t0, h, n_sub, x0, KH, KD
     glim = th[_k.P_GAMMA_LIMIT]
     m = _k.MODE_FREE
     stop = -1
-    if abs(x[0]) >= plim or abs(x[1]) >= glim:
-        if abs(x[0]) >= plim:
-            x[0] = math.copysign(plim, x[0])
-        if abs(x[1]) >= glim:
-            x[1] = math.copysign(glim, x[1])
-        x[2] = 0.0
-        x[3] = 0.0
+    if _k.at_stop(x, plim, glim):
         m = _k.MODE_STOPPED
         stop = 0
     g_del = 0.0
@@ -145,16 +139,9 @@ def _closed_loop_into(th, pax, gax, cax, coef, k0, eff, t0, h, n_sub, x0, KH, KD
             gdd_del = _k._history_at(out, 5, 0.0, t0, h, tn - tau_c, n - 1)
         _k.rhs(th, pax, gax, cax, coef, k0, eff, x, c1, m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                g_del, gdd_del, use_delay, k1, aux)
-        out[n, 0] = x[0]
-        out[n, 1] = x[1]
-        out[n, 2] = x[2]
-        out[n, 3] = x[3]
-        out[n, 4] = aux[0]
-        out[n, 5] = aux[1]
         for i in range(4):
-            out[n, 6 + i] = x[4 + i]
-        out[n, 10] = aux[2]
-        out[n, 11] = aux[3]
+            out[n, i] = x[i]
+        _k.store_row(out, n, x, aux)
         if n == n_t - 1:
             break
         hh = 0.5 * h
@@ -187,13 +174,7 @@ def _closed_loop_into(th, pax, gax, cax, coef, k0, eff, t0, h, n_sub, x0, KH, KD
         h6 = h / 6.0
         for i in range(_k.N_STATE):
             x[i] = x[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-        if m == _k.MODE_FREE and (abs(x[0]) >= plim or abs(x[1]) >= glim):
-            if abs(x[0]) >= plim:
-                x[0] = math.copysign(plim, x[0])
-            if abs(x[1]) >= glim:
-                x[1] = math.copysign(glim, x[1])
-            x[2] = 0.0
-            x[3] = 0.0
+        if m == _k.MODE_FREE and _k.at_stop(x, plim, glim):
             m = _k.MODE_STOPPED
             stop = n + 1
     return stop

@@ -352,6 +352,33 @@ def _history_at(out, col, before, t0, h, tq, last):
 
 
 @njit(cache=True)
+def at_stop(x, plim, glim):
+    """Mechanical stops: if phi or gamma reached its limit, freeze the attitude there
+    (clamped, rates zero) and return True."""
+    if abs(x[0]) < plim and abs(x[1]) < glim:
+        return False
+    if abs(x[0]) >= plim:
+        x[0] = math.copysign(plim, x[0])
+    if abs(x[1]) >= glim:
+        x[1] = math.copysign(glim, x[1])
+    x[2] = 0.0
+    x[3] = 0.0
+    return True
+
+
+@njit(cache=True)
+def store_row(out, n, x, aux):
+    """Output row n from the state and the auxiliaries of ``rhs`` (columns 4, 5, 10,
+    11); columns 0 to 3 (attitude and rates) are the caller's."""
+    out[n, 4] = aux[0]
+    out[n, 5] = aux[1]
+    for i in range(4):
+        out[n, 6 + i] = x[4 + i]
+    out[n, 10] = aux[2]
+    out[n, 11] = aux[3]
+
+
+@njit(cache=True)
 def simulate_into(th, pax, gax, cax, coef, k0, eff, t, cmu, x0, mode, pres, out):
     """Classical RK4 on the grid ``t``; fills ``out`` (N, 12); returns the stop index.
 
@@ -379,13 +406,7 @@ def simulate_into(th, pax, gax, cax, coef, k0, eff, t, cmu, x0, mode, pres, out)
     glim = th[P_GAMMA_LIMIT]
     m = mode
     stop = -1
-    if m == MODE_FREE and (abs(x[0]) >= plim or abs(x[1]) >= glim):
-        if abs(x[0]) >= plim:
-            x[0] = math.copysign(plim, x[0])
-        if abs(x[1]) >= glim:
-            x[1] = math.copysign(glim, x[1])
-        x[2] = 0.0
-        x[3] = 0.0
+    if m == MODE_FREE and at_stop(x, plim, glim):
         m = MODE_STOPPED
         stop = 0
     g_del = 0.0
@@ -425,12 +446,7 @@ def simulate_into(th, pax, gax, cax, coef, k0, eff, t, cmu, x0, mode, pres, out)
             out[n, 1] = x[1]
             out[n, 2] = x[2]
             out[n, 3] = x[3]
-        out[n, 4] = aux[0]
-        out[n, 5] = aux[1]
-        for i in range(4):
-            out[n, 6 + i] = x[4 + i]
-        out[n, 10] = aux[2]
-        out[n, 11] = aux[3]
+        store_row(out, n, x, aux)
         if n == n_t - 1:
             break
         h = t[n + 1] - tn
@@ -479,13 +495,7 @@ def simulate_into(th, pax, gax, cax, coef, k0, eff, t, cmu, x0, mode, pres, out)
         for i in range(N_STATE):
             x[i] = x[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         # ---- mechanical stops: freeze the attitude at the stop
-        if m == MODE_FREE and (abs(x[0]) >= plim or abs(x[1]) >= glim):
-            if abs(x[0]) >= plim:
-                x[0] = math.copysign(plim, x[0])
-            if abs(x[1]) >= glim:
-                x[1] = math.copysign(glim, x[1])
-            x[2] = 0.0
-            x[3] = 0.0
+        if m == MODE_FREE and at_stop(x, plim, glim):
             m = MODE_STOPPED
             stop = n + 1
     return stop
