@@ -139,7 +139,7 @@ class Reference:
         return lmfit.minimize(self.residual, self.parameters(start, lo, hi), method="leastsq", max_nfev=max_nfev)
 
 
-from scipy.integrate import solve_ivp  # noqa: E402  (the reference's integrator)
+from scipy.integrate import solve_ivp  # (the reference's integrator)
 
 
 # ---------------------------------------------------------------------------------------
@@ -149,6 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--free-max-s", type=float, default=1.5, help="longest free motion [s]")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--repeats", type=int, default=5, help="timed toolkit fits after the warm-up")
+    ap.add_argument("--variants", type=int, default=3,
+                    help="timed fits of each earlier numerical variant (0: skip them)")
     ap.add_argument("--ref-repeats", type=int, default=2, help="timed reference fits")
     ap.add_argument("--ref-max-nfev", type=int, default=3000, help="residual evaluations allowed to the reference")
     args = ap.parse_args(argv)
@@ -166,8 +168,8 @@ def main(argv: list[str] | None = None) -> int:
           f"({', '.join(str(d.t.size) for d in data)}), seed {args.seed}, true tables and lags")
 
     # -- the toolkit, counting simulated samples
-    count = {"samples": 0}
-    sim0, run0 = ff._Problem.simulate, ff._Problem.simulate_run
+    count = {"samples": 0, "sens": 0}
+    sim0, run0, pass0 = ff._Problem.simulate, ff._Problem.simulate_run, ff._Problem._sens_pass
 
     def sim(self, thetas, pk, x0s):
         count["samples"] += thetas.shape[0] * self.t_cat.size
@@ -177,10 +179,15 @@ def main(argv: list[str] | None = None) -> int:
         count["samples"] += int(self.offsets[r + 1] - self.offsets[r])
         return run0(self, r, theta, pk, x0)
 
-    ff._Problem.simulate, ff._Problem.simulate_run = sim, simrun
+    def senspass(self, th, pk, x0s, sens=True, kmax=None):
+        count["samples"] += self.t_cat.size
+        count["sens"] += bool(sens)
+        return pass0(self, th, pk, x0s, sens, kmax)
+
+    ff._Problem.simulate, ff._Problem.simulate_run, ff._Problem._sens_pass = sim, simrun, senspass
     # clock_offsets=False: the reference has no per-run clock offset of gamma, so
     # neither may the toolkit (same unknowns, same model)
-    single = dict(starts=1, horizons=(1.0,), refine_static=False, divergence=False, clock_offsets=False)
+    single = {"starts": 1, "horizons": (1.0,), "refine_static": False, "divergence": False, "clock_offsets": False}
 
     def toolkit(**kw):
         with warnings.catch_warnings():
@@ -190,16 +197,36 @@ def main(argv: list[str] | None = None) -> int:
     toolkit(**single)  # warm-up: loads the numba cache
     times = []
     for _ in range(args.repeats):
-        count["samples"] = 0
+        count["samples"] = count["sens"] = 0
         t1 = time.perf_counter()
         res = toolkit(**single)
         times.append(time.perf_counter() - t1)
     tk_evals = count["samples"] / n_total
+    tk_sens = count["sens"]
     t_tk = statistics.median(times)
+    # the earlier numerics, timed in this run for the record: finite-difference Jacobian
+    # (no forward sensitivities) and/or RK4 on the sample grid (kmax 1)
+    variants = {}
+    analytic0, kmax0 = ff._Problem.analytic, ff._KMAX
+    for label, fd, kmax in (("FD Jacobian, RK4 on the sample grid (before)", True, 1),
+                            ("sensitivities, RK4 on the sample grid", False, 1)):
+        if not args.variants:
+            break
+        ff._KMAX = kmax
+        if fd:
+            ff._Problem.analytic = lambda self: False
+        vt = []
+        for _ in range(args.variants):
+            count["samples"] = count["sens"] = 0
+            t1 = time.perf_counter()
+            rv = toolkit(**single)
+            vt.append(time.perf_counter() - t1)
+        variants[label] = (statistics.median(vt), count["samples"] / n_total, count["sens"], rv)
+        ff._Problem.analytic, ff._KMAX = analytic0, kmax0
     t1 = time.perf_counter()
     res_default = toolkit(divergence=False, refine_static=False, clock_offsets=False)
     t_default = time.perf_counter() - t1
-    ff._Problem.simulate, ff._Problem.simulate_run = sim0, run0
+    ff._Problem.simulate, ff._Problem.simulate_run, ff._Problem._sens_pass = sim0, run0, pass0
 
     # -- the reference, from the toolkit's starting values and with its bounds
     base = ff.base_params_from_run(camp.free[0], **lags)
@@ -241,13 +268,18 @@ def main(argv: list[str] | None = None) -> int:
         return 0.5 * float(np.sum(refobj.residual(P2) ** 2))
 
     print(f"\ntoolkit FreeFit (1 start, whole runs): median {t_tk:.2f} s of {args.repeats} "
-          f"({min(times):.2f}-{max(times):.2f}), {tk_evals:.0f} model evaluations, "
+          f"({min(times):.2f}-{max(times):.2f}), {tk_evals:.0f} model evaluations ({tk_sens} with sensitivities), "
           f"cost {res.result.fit.cost:.2f}, converged {res.result.fit.converged}")
     print(f"toolkit FreeFit default (2 starts x 2 horizons): {t_default:.2f} s, cost {res_default.result.fit.cost:.2f}")
     print(f"reference lmfit+solve_ivp RK45:      median {t_ref:.1f} s of {args.ref_repeats} "
           f"({', '.join(f'{v:.1f}' for v in ref_times)}), {refobj.n_residual} model evaluations "
           f"({refobj.n_rhs / max(refobj.n_residual, 1):.0f} rhs calls each), "
           f"cost {0.5 * float(np.sum(out.residual ** 2)):.2f}, success {out.success} ({out.message})")
+    for label, (tv, ev, ns, rv) in variants.items():
+        dmax = max(abs(getattr(rv.params, n) - getattr(res.params, n)) / sig[n] for n in names)
+        print(f"  variant {label}: median {tv:.2f} s, {ev:.0f} model evaluations ({ns} with sensitivities), "
+              f"cost {rv.result.fit.cost:.4f}, max |diff| from the toolkit's estimate {dmax:.4f} sigma; "
+              f"reference / variant {t_ref / tv:.1f}x")
     print(f"wall-time ratio reference / toolkit: {t_ref / t_tk:.0f}x "
           f"(per model evaluation: {t_ref / refobj.n_residual / (t_tk / tk_evals):.0f}x)")
     print(f"\n{'param':<10}{'toolkit':>12}{'reference':>12}{'sigma':>11}{'diff/sigma':>12}")
@@ -255,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{n:<10}{x_tk[j]:>12.4g}{x_ref[j]:>12.4g}{sig[n]:>11.3g}{(x_ref[j] - x_tk[j]) / sig[n]:>+12.3f}")
     print(f"max |diff|/sigma: {max(abs(x_ref[j] - x_tk[j]) / sig[n] for j, n in enumerate(names)):.3f}")
     print("\ncost 0.5*sum(r^2)      toolkit estimate   reference estimate")
-    print(f"  on RK4 (toolkit)     {cost_rk4(x_tk):>16.3f}   {cost_rk4(x_ref):>18.3f}")
+    print(f"  on the toolkit's     {cost_rk4(x_tk):>16.3f}   {cost_rk4(x_ref):>18.3f}")
     print(f"  on RK45 (reference)  {cost_rk45(x_tk):>16.3f}   {cost_rk45(x_ref):>18.3f}")
     print(f"  ({2 * n_total} data points)")
     return 0

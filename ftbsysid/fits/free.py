@@ -8,12 +8,20 @@ initial attitude and rates of each run are nuisance parameters.
 Shape (scikit-learn's habit): settings in ``FreeFit(...)``, data in ``.fit(...)``,
 results in the returned :class:`FreeFitResult` and on the estimator as ``result_``.
 
-Numerics. Every residual evaluation is one compiled call simulating all runs
-(:func:`ftbsysid.model.simulate_many_raw`); the Jacobian is built by forward differences
-in batches: all perturbed parameter vectors of the global parameters in one call, the
-initial conditions run by run (they touch only their own run), the table modes by
-linear combination of the packed table coefficients (the Hermite coefficients are
-linear in the node values). scipy's trust-region least squares does the rest.
+Numerics. Every residual evaluation is one compiled call simulating all runs. Without
+dynamic effects (the normal case) the model is RK4 with steps of up to ``_KMAX`` sample
+intervals where the input is constant (``_Problem.step_intervals``; outputs in between by
+cubic Hermite interpolation, a model error below 1e-4 of the noise) and the Jacobian of
+the global parameters and of every run's initial conditions comes from the forward
+sensitivities integrated in the same compiled pass
+(:func:`ftbsysid.model.simulate.simulate_sens_raw`: exact derivatives of the discrete
+solution). With effects (gap diagnosis) the model is RK4 on the sample grid
+(:func:`ftbsysid.model.simulate_many_raw`) and the Jacobian finite differences in
+batches: all perturbed parameter vectors of the global parameters in one call, the
+initial conditions run by run (they touch only their own run). The table modes are
+differenced in both cases, by linear combination of the packed table coefficients (the
+Hermite coefficients are linear in the node values). MINPACK's Levenberg-Marquardt
+(scipy) does the rest.
 
 Uncertainty. Sigma = Cramer-Rao bound with Morelli and Klein's coloured-residual
 correction (:mod:`ftbsysid.uncertainty.colored`). The static table is uncertain too (the
@@ -35,7 +43,6 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ftbsysid.fits.step import first_order_lag
 from ftbsysid.fits.result import (
     Estimate,
     FitInfo,
@@ -43,10 +50,15 @@ from ftbsysid.fits.result import (
     Provenance,
     correlation_warnings,
 )
-from ftbsysid.model import ModelParams, StaticTables
-from ftbsysid.model import _kernel
+from ftbsysid.fits.step import first_order_lag
+from ftbsysid.model import ModelParams, StaticTables, _kernel
 from ftbsysid.model.params import FREE_FIT_NAMES, PACKED_NAMES, UNITS
-from ftbsysid.model.simulate import simulate_many_raw, simulate_raw
+from ftbsysid.model.simulate import (
+    sensitivities_supported,
+    simulate_many_raw,
+    simulate_raw,
+    simulate_sens_raw,
+)
 from ftbsysid.model.tables import PackedTables
 from ftbsysid.uncertainty.colored import correlation, cramer_rao
 
@@ -246,6 +258,17 @@ def _mode_arrays(m: Any) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(a, float), np.asarray(b, float)
 
 
+#: Longest RK4 step of the free fit's model in sample intervals (without dynamic
+#: effects; ``_Problem.step_intervals``). Inside a step the outputs are the cubic
+#: Hermite interpolant of the step's end states and slopes; where the input changes
+#: or a stop is crossed the step is one interval, as in ``simulate``. Measured against
+#: RK4 at a quarter of the sample interval on the benchmark campaign (1 kHz,
+#: benchmarks/fit_free_vs_reference.py, tests/model/test_simulate.py): at 8 intervals
+#: the largest error in phi and gamma is 2e-5 of the noise sigma at the truth, 5e-3
+#: with C_pdd = 0.9 I_Mx (the step rule then takes 3 intervals: 7e-5).
+_KMAX = 8
+
+
 class _Problem:
     """Residuals and sensitivities of the output-error problem over all runs."""
 
@@ -260,7 +283,7 @@ class _Problem:
         self.no = len(self.cols)
         pk = tables.packed()
         self.pk = pk
-        self.coef0 = np.array(pk.coef)
+        self._coef0: np.ndarray | None = None  # copied only when a table mode is fitted
         self.modes = [StaticTables(tables.phi, tables.gamma, tables.cmu, *_mode_arrays(m)) for m in modes]
         self.mode_coef = [np.array(m.packed().coef) for m in self.modes]
         self.n_z = n_z  # fitted modes (the first n_z)
@@ -279,6 +302,20 @@ class _Problem:
         self.s_prior = np.array([d.clock_sigma for d in data], float) if self.n_s else np.zeros(0)
         self.n_x = self.n_g + _NX * self.n_runs + n_z + self.n_s
         self.nfev = 0
+        self.nsens = 0  # simulations with forward sensitivities
+        self._vary = np.asarray(vary, np.int64)
+        self._cols = np.asarray(self.cols, np.int64)
+        #: longest RK4 step of the fit's model, in sample intervals (see ``step_intervals``)
+        self.kmax = _KMAX
+        self._h = max((float(d.t[1] - d.t[0]) for d in data if len(d.t) > 1), default=1e-3)
+
+    @property
+    def coef0(self) -> np.ndarray:
+        """A copy of the packed table coefficients (true tables can be large: made on
+        first use)."""
+        if self._coef0 is None:
+            self._coef0 = np.array(self.pk.coef)
+        return self._coef0
 
     # -- x = [global (vary), nuisance per run (4), z (n_z), clock offset per run (n_s)] --
     @property
@@ -330,20 +367,37 @@ class _Problem:
             coef += zk * self.mode_coef[k]
         return PackedTables(self.pk.phi, self.pk.gamma, self.pk.cmu, coef, self.pk.k0)
 
+    def _mode_step(self, pk: PackedTables, x0s: np.ndarray, ic: np.ndarray, k: int,
+                   dz: float) -> tuple[PackedTables, np.ndarray]:
+        """``pk`` and ``x0s`` (those of some z) with mode k moved by dz more: the packed
+        coefficients and the steady lags are linear in z, so one mode's share is added
+        (O(1) in the number of modes, where ``packed``/``x0s`` of the new z are O(n))."""
+        m = self.modes[k].packed()
+        x0 = x0s.copy()
+        for r in range(self.n_runs):
+            a0, b0, fa, fb = _kernel.eval_table(m.phi, m.gamma, m.cmu, m.coef, m.k0, float(ic[r, 0]),
+                                                float(ic[r, 1]), float(self.data[r].cmu[0]))
+            x0[r, 4:8] += dz * np.array([a0, b0, fa, fb])
+        return PackedTables(pk.phi, pk.gamma, pk.cmu, pk.coef + dz * self.mode_coef[k], pk.k0), x0
+
     def x0_run(self, r: int, ic_r: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Initial state of run r: attitude and rates from ic_r, lags steady at the
         release attitude (the model was locked there), on the table moved by z."""
         d = self.data[r]
         phi0, gam0, c0 = ic_r[0], ic_r[1], d.cmu[0]
-        m1, m2 = self.tables.M_AS(phi0, gam0)
-        f1, f2 = self.tables.F(phi0, gam0, c0)
+        # M_AS and F of the table in one compiled call (the values tables.M_AS and
+        # tables.F give: the same interpolant)
+        pk = self.pk
+        m1, m2, f1, f2 = _kernel.eval_table(pk.phi, pk.gamma, pk.cmu, pk.coef, pk.k0, float(phi0), float(gam0),
+                                            float(c0))
         for k, zk in enumerate(z):
             if zk:
                 # a mode moves the total moment: its cmu = 0 part feeds lambda, the rest zeta
-                a0, b0 = self.modes[k].M_AS(phi0, gam0)
-                a, b = self.modes[k].evaluate(phi0, gam0, c0)
+                mk = self.modes[k].packed()
+                a0, b0, fa, fb = _kernel.eval_table(mk.phi, mk.gamma, mk.cmu, mk.coef, mk.k0, float(phi0),
+                                                    float(gam0), float(c0))
                 m1, m2 = m1 + zk * a0, m2 + zk * b0
-                f1, f2 = f1 + zk * (a - a0), f2 + zk * (b - b0)
+                f1, f2 = f1 + zk * fa, f2 + zk * fb
         x0 = np.zeros(10)
         x0[:8] = [phi0, gam0, ic_r[2], ic_r[3], float(m1), float(m2), float(f1), float(f2)]
         return x0
@@ -368,9 +422,62 @@ class _Problem:
         self.nfev += 1
         return out[:, self.cols]
 
+    def analytic(self) -> bool:
+        """Whether the Jacobian comes from the forward sensitivities (no dynamic effect
+        in the model) rather than from finite differences."""
+        return sensitivities_supported(self.eff)
+
+    def step_intervals(self, th: np.ndarray) -> int:
+        """RK4 step of the fit's model in sample intervals for parameters ``th``: at most
+        ``kmax``, at most half the shortest |lag| and a quarter of the inverse of the
+        fastest damping rate (|C_pd - C_F| / (I_Mx - C_pdd), |D_gd - D_F| / (min(I_My,
+        I_Mz) - D_gdd)); 1 with dynamic effects (their delays and histories live on the
+        sample grid). Model error of these steps against the fine-step model: see
+        ``_KMAX``."""
+        if self.kmax <= 1 or not self.analytic():
+            return 1
+        K = _kernel
+        # |tau|: the unbounded Levenberg-Marquardt may try a negative lag (a growing mode
+        # of the same rate)
+        tau = min(abs(th[K.P_TAU_PHI]), abs(th[K.P_TAU_GAMMA]), abs(th[K.P_TAU_L]), abs(th[K.P_TAU_N]))
+        a = th[K.P_I_MX] - th[K.P_C_PDD]
+        c = min(th[K.P_I_MY], th[K.P_I_MZ]) - th[K.P_D_GDD]
+        if not (tau > 0 and a > 0 and c > 0):
+            return 1
+        rate = max(abs(th[K.P_C_PD] - th[K.P_C_F]) / a, abs(th[K.P_D_GD] - th[K.P_D_F]) / c, 1e-12)
+        hmax = min(0.5 * tau, 0.25 / rate)
+        return int(max(1, min(self.kmax, math.floor(hmax / self._h + 1e-9))))
+
+    def _sens_pass(self, th: np.ndarray, pk: PackedTables, x0s: np.ndarray, sens: bool = True,
+                   kmax: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """One compiled pass over all runs: outputs (N_total, no) and, with ``sens``, their
+        derivatives (N_total, no, n_g + 4) by the globals and each run's own initial
+        conditions (:func:`ftbsysid.model.simulate.simulate_sens_raw`)."""
+        n = self.t_cat.size
+        out = np.empty((n, _kernel.N_OUT))
+        vary = self._vary if sens else self._vary[:0]
+        sout = np.empty((n, self.no, vary.size + (_NX if sens else 0)))
+        stops = np.empty(self.n_runs, np.int64)
+        simulate_sens_raw(th, pk, self.t_cat, self.c_cat, self.offsets, np.ascontiguousarray(x0s), vary,
+                          self._cols, out, sout, stops, kmax=self.step_intervals(th) if kmax is None else kmax,
+                          initial_conditions=sens)
+        if sens:
+            self.nsens += 1
+        else:
+            self.nfev += 1
+        return out[:, self.cols], sout
+
+    def _model(self, th: np.ndarray, pk: PackedTables, x0s: np.ndarray) -> np.ndarray:
+        """The fit's model outputs (N_total, no): RK4 on the sample grid, or, without
+        dynamic effects and with ``kmax`` > 1, RK4 steps of up to ``kmax`` samples with
+        the outputs interpolated in between (``simulate_sens_raw``)."""
+        if self.step_intervals(th) > 1:
+            return self._sens_pass(th, pk, x0s, sens=False)[0]
+        return self.simulate(th[None, :], pk, x0s)[0]
+
     def outputs(self, x: np.ndarray) -> np.ndarray:
         th, ic, z = self.split(x)
-        return self._shift(self.simulate(th[None, :], self.packed(z), self.x0s(ic, z))[0], self.clock_shifts(x))
+        return self._shift(self._model(th, self.packed(z), self.x0s(ic, z)), self.clock_shifts(x))
 
     def prior_residuals(self, x: np.ndarray) -> np.ndarray:
         """Prior residuals: z ~ N(0, 1), clock offset of run r ~ N(0, clock_sigma_r^2)."""
@@ -391,13 +498,37 @@ class _Problem:
         return np.concatenate([r, self.prior_residuals(x)]) if self.n_z or self.n_s else r
 
     def sensitivities(self, x: np.ndarray, steps: np.ndarray, central: bool = False) -> np.ndarray:
-        """d(model output)/dx, unweighted, (N_total, no, n_x), by finite differences."""
+        """d(model output)/dx, unweighted, (N_total, no, n_x).
+
+        Without dynamic effects: the globals and initial conditions from the forward
+        sensitivities of one compiled pass (``steps`` and ``central`` do not matter for
+        them), the table modes by forward differences. With effects: all by finite
+        differences (central with ``central``), the globals in one batched call and the
+        initial conditions run by run."""
         th, ic, z = self.split(x)
         pk = self.packed(z)
         x0s = self.x0s(ic, z)
         S = np.zeros((self.t_cat.size, self.no, self.n_x))
         # (the clock shift of the outputs is a fraction of a sample: its effect on the
         # other sensitivities is second order and left out)
+        if self.analytic():
+            # forward sensitivities: globals and initial conditions in one pass (exact
+            # derivatives of the discrete solution: no step, no difference error)
+            base, so = self._sens_pass(th, pk, x0s)
+            S[:, :, : self.n_g] = so[:, :, : self.n_g]
+            for r in range(self.n_runs):
+                a, b = self.offsets[r], self.offsets[r + 1]
+                j = self.n_g + _NX * r
+                S[a:b, :, j: j + _NX] = so[a:b, :, self.n_g:]
+            for k in range(self.n_z):
+                j = self.i_z + k
+                S[:, :, j] = (self._model(th, *self._mode_step(pk, x0s, ic, k, steps[j])) - base) / steps[j]
+            if self.n_s:
+                dy = self._time_derivative(base)
+                for r in range(self.n_runs):
+                    a, b = self.offsets[r], self.offsets[r + 1]
+                    S[a:b, self.shift_cols, self.i_s + r] = dy[a:b]
+            return S
         signs = (1.0, -1.0) if central else (1.0,)
         base = None if central else self.simulate(th[None, :], pk, x0s)[0]
         # global parameters: one batched call
@@ -447,13 +578,10 @@ class _Problem:
         +-1 prior sigma), (N_total, no, len(k_modes))."""
         th, ic, z = self.split(x)
         S = np.zeros((self.t_cat.size, self.no, len(k_modes)))
+        pk = self.packed(z)
+        x0s = self.x0s(ic, z)
         for i, k in enumerate(k_modes):
-            ys = []
-            for sgn in (1.0, -1.0):
-                zf = np.zeros(len(self.modes))
-                zf[: z.size] = z
-                zf[k] += sgn * step
-                ys.append(self.simulate(th[None, :], self.packed(zf), self.x0s(ic, zf))[0])
+            ys = [self._model(th, *self._mode_step(pk, x0s, ic, k, sgn * step)) for sgn in (1.0, -1.0)]
             S[:, :, i] = (ys[0] - ys[1]) / (2 * step)
         return S
 
@@ -588,7 +716,9 @@ class FreeFit:
         its uncertainty only propagated to first order, which for divergent motion is
         far outside its linear range (sigmas of hundreds of percent, estimates off).
     n_refine : int, optional
-        How many modes to refine (the leading ones; default all that act on the runs).
+        How many modes to refine (the leading ones). Default: with region modes the
+        ``REFINE_PER_CHANNEL`` leading ones of each channel, the rest of them (down to
+        ``1 - REGION_FRACTION`` of the region's variance) propagated; otherwise all.
     propagate_tables : bool
         Add the first-order effect of the table uncertainty (all modes not refined) to
         the parameter covariance.
@@ -675,10 +805,14 @@ class FreeFit:
         tables = static.tables if hasattr(static, "tables") else static
         data = prepare_free_runs(runs, self.outputs)
         no_blowing = all(np.all(np.abs(d.cmu) < 1e-6) for d in data)
+        n_lead = None
         if self.refine_static and no_blowing and hasattr(static, "region_modes"):
-            # modes over the nodes these runs visit: complete where it matters
-            modes = static.region_modes(np.concatenate([d.eq.get("phi", d.y[:, 0]) for d in data]),
-                                        np.concatenate([d.eq.get("gamma", d.y[:, 1]) for d in data]))
+            # modes over the nodes these runs visit, nearly complete there: the leading
+            # ones are refined, the tail only propagated (see REFINE_PER_CHANNEL)
+            modes, n_lead = _lead_and_tail(static.region_modes(
+                np.concatenate([d.eq.get("phi", d.y[:, 0]) for d in data]),
+                np.concatenate([d.eq.get("gamma", d.y[:, 1]) for d in data]),
+                frac=REGION_FRACTION, max_modes=REGION_MAX_MODES), REFINE_PER_CHANNEL)
         else:
             modes = _relevant_modes(getattr(static, "modes", ()) or (), data)
         base = base or base_params_from_run(runs[0], **blowing_lags(blowing))
@@ -692,7 +826,8 @@ class FreeFit:
         theta = np.array([P[n].value for n in PACKED_NAMES], float)
         vary = [i for i, n in enumerate(PACKED_NAMES) if P[n].vary]
         names = tuple(PACKED_NAMES[i] for i in vary)
-        n_z = (len(modes) if self.n_refine is None else min(self.n_refine, len(modes))) if self.refine_static else 0
+        n_def = len(modes) if n_lead is None else n_lead
+        n_z = (n_def if self.n_refine is None else min(self.n_refine, len(modes))) if self.refine_static else 0
         eff = _effects_array(self.effects)
         prob = _Problem(data, tables, theta, vary, self.outputs, modes, n_z, eff, self.clock_offsets)
         n_s = prob.n_s
@@ -723,6 +858,29 @@ class FreeFit:
         found.sort(key=lambda r: r.cost)
         sol = found[0]
         x = sol.x
+        lis_info: dict[str, Any] = {}
+        if n_lead is not None and self.n_refine is None and len(modes) > n_z:
+            # refine the table directions these runs inform, not the largest ones
+            rot = _informed_rotation(prob, x, modes)
+            if rot is not None:
+                modes, n_z, x_rot, lis_info = rot
+                # each direction scaled by its rough posterior sigma (1 / its singular
+                # value): the informed ones are pinned thousands of times below their prior
+                z_scale = 1.0 / np.maximum(1.0, np.asarray(lis_info["singular_values"][:n_z], float))
+                prob = _Problem(data, tables, theta, vary, self.outputs, modes, n_z, eff, self.clock_offsets)
+                lo = lo[: len(names) + _NX * len(data)] + [-np.inf] * (n_z + n_s)
+                hi = hi[: len(names) + _NX * len(data)] + [np.inf] * (n_z + n_s)
+                k_g = len(names) + _NX * len(data)
+                scale = np.concatenate([scale[:k_g], z_scale, np.full(n_s, 1e-4)])
+                steps = np.concatenate([steps[:k_g], 1e-2 * z_scale, np.full(n_s, 1e-6)])
+                # a warm start; along the flat valleys of 80-odd table directions LM can
+                # crawl for hundreds of steps at a relative cost change of 1e-10, far
+                # below a tenth of a unit of chi-square, so stop there
+                sol = _solve(prob, x_rot, steps, lo, hi, scale, 2 * self.max_nfev, ftol=LIS_FTOL)
+                nfev += int(sol.njev or 0)
+                lis_info["refit_iterations"] = int(sol.njev or 0)
+                found[0] = sol
+                x = sol.x
         warns: list[str] = []
         converged = bool(sol.status > 0)
         if not converged:
@@ -833,7 +991,7 @@ class FreeFit:
                  "rms": {k: float(np.sqrt(np.mean(rr[:, i] ** 2))) for i, k in enumerate(self.outputs)}}
                 for r, (d, rr) in enumerate(zip(data, prob.per_run(resid)))
             ],
-            "table_modes": {"refined": int(n_z), "propagated": len(k_prop), "z": z.tolist()},
+            "table_modes": {"refined": int(n_z), "propagated": len(k_prop), "z": z.tolist(), **lis_info},
         }
         prov = provenance or Provenance.collect([d.path for d in data], seed=self.seed)
         res = FitResult(
@@ -963,6 +1121,73 @@ def _bootstrap_refit(shared: tuple, task: tuple) -> tuple[np.ndarray | None, boo
     return s.x[:n_g], bool(s.status > 0)
 
 
+#: Region modes kept per channel and the share of the region's (correlation) variance
+#: they must carry. The free fit is so sensitive to the table that the last thousandth
+#: of its variance, dropped, left the sigmas of C_pd and tau_phi 3 to 6 times too small
+#: when the table's error was drawn from its own posterior (issue 3's notes).
+REGION_FRACTION = 1.0 - 1e-6
+REGION_MAX_MODES = 150
+#: Leading region modes refined per channel; the others are propagated to first order,
+#: which is accurate for them because each moves the outputs little.
+REFINE_PER_CHANNEL = 30
+
+
+#: A table direction is refined when a change of one prior sigma along it moves the
+#: whitened outputs by more than this (its data information exceeds ``LIS_THRESHOLD**2``
+#: times the prior's); at most ``LIS_MAX_REFINED`` directions.
+LIS_THRESHOLD = 0.3
+LIS_MAX_REFINED = 80
+#: Relative cost change at which the refit in the rotated coordinates stops.
+LIS_FTOL = 1e-9
+
+
+def _informed_rotation(prob: "_Problem", x: np.ndarray, modes: Sequence[Any]):
+    """Rotate the table modes onto the directions the free runs inform.
+
+    The modes' coefficients have the prior N(0, I), which any orthogonal rotation keeps.
+    With J the whitened output sensitivity to every mode at ``x`` and J = U S V^T, the
+    directions V[:, j] with large S_j are those the data pin down (the likelihood-
+    informed subspace of Cui et al., 2014): they are refined; the others move the
+    outputs so little that their first-order propagation is accurate. Refining modes
+    by their prior variance instead, and dropping the rest, left the sigmas 3 to 6
+    times too small (the dropped thousandth of the variance moved C_pd by 5 sigma).
+
+    Returns ``(rotated modes, n refined, x in the rotated coordinates, info)``, or None.
+    """
+    K = len(modes)
+    Sz = prob.mode_sensitivities(x, range(K))
+    J = (Sz * prob.w[:, :, None]).reshape(-1, K)
+    if not np.all(np.isfinite(J)):
+        return None
+    _, sv, Vt = np.linalg.svd(J, full_matrices=False)
+    r = int(min(np.sum(sv > LIS_THRESHOLD), LIS_MAX_REFINED))
+    arrays = [_mode_arrays(m) for m in modes]
+    Mp = np.stack([a for a, _ in arrays])
+    Mg = np.stack([b for _, b in arrays])
+    rotated = tuple((np.tensordot(v, Mp, 1), np.tensordot(v, Mg, 1)) for v in Vt)
+    z_old = np.zeros(K)
+    z_old[: prob.n_z] = x[prob.i_z: prob.i_z + prob.n_z]
+    zeta = Vt @ z_old
+    x_rot = np.concatenate([x[: prob.i_z], zeta[:r], x[prob.i_s:]])
+    info = {"informed_directions": r, "singular_values": [float(v) for v in sv[: max(r, 10)]],
+            "largest_propagated": float(sv[r]) if r < sv.size else 0.0}
+    return rotated, r, x_rot, info
+
+
+def _lead_and_tail(modes: Sequence[Any], per_channel: int) -> tuple[tuple[Any, ...], int]:
+    """Reorder region modes: the ``per_channel`` leading ones of each channel first.
+
+    Returns the reordered modes and how many lead."""
+    lead: list[Any] = []
+    tail: list[Any] = []
+    count: dict[str, int] = {}
+    for m in modes:  # region_modes gives each channel's modes largest first
+        c = getattr(m, "channel", "")
+        count[c] = count.get(c, 0) + 1
+        (lead if count[c] <= per_channel else tail).append(m)
+    return tuple(lead + tail), len(lead)
+
+
 def _relevant_modes(modes: Sequence[Any], data: Sequence[FreeRunData]) -> tuple[Any, ...]:
     """The table modes that act on these runs: those of the no-blowing surface (they move
     every level) and those of the blowing levels the runs use, largest first."""
@@ -975,7 +1200,8 @@ def _relevant_modes(modes: Sequence[Any], data: Sequence[FreeRunData]) -> tuple[
     return tuple(sorted(out, key=lambda m: -float(getattr(m, "variance", 0.0))))
 
 
-def _solve(prob: _Problem, x0: np.ndarray, steps: np.ndarray, lo, hi, scale: np.ndarray, max_nfev: int):
+def _solve(prob: _Problem, x0: np.ndarray, steps: np.ndarray, lo, hi, scale: np.ndarray, max_nfev: int,
+           ftol: float = 1e-12):
     """Levenberg-Marquardt (MINPACK), which follows the narrow valleys of these fits far
     better than the trust-region reflective method; the bounds (positive lags, positive
     effective inertias) are rarely active, and when LM ends outside them the bounded
@@ -985,12 +1211,12 @@ def _solve(prob: _Problem, x0: np.ndarray, steps: np.ndarray, lo, hi, scale: np.
     lo = np.asarray(lo, float)
     hi = np.asarray(hi, float)
     sol = least_squares(prob.residual, x0, jac=lambda v: prob.jac(v, steps), method="lm", x_scale=scale,
-                        max_nfev=max_nfev, ftol=1e-12, xtol=1e-12, gtol=1e-12)
+                        max_nfev=max_nfev, ftol=ftol, xtol=1e-12, gtol=1e-12)
     if np.all(sol.x > lo) and np.all(sol.x < hi):
         return sol
     xc = np.clip(sol.x, lo + 1e-9 * scale, hi - 1e-9 * scale)
     return least_squares(prob.residual, xc, jac=lambda v: prob.jac(v, steps), bounds=(lo, hi), x_scale=scale,
-                         method="trf", max_nfev=max_nfev, ftol=1e-12, xtol=1e-12, gtol=1e-12)
+                         method="trf", max_nfev=max_nfev, ftol=ftol, xtol=1e-12, gtol=1e-12)
 
 
 def _effects_array(effects: Any) -> np.ndarray:
@@ -1027,13 +1253,15 @@ def equation_error_start(data: Sequence[FreeRunData], tables: StaticTables, base
     }.items():
         best = None
         X = np.column_stack([cat[k] for k in regs])
+        # the static moments and the lagged blowing increments do not depend on tau
+        pre = []
+        for d in data:
+            dt = float(d.t[1] - d.t[0])
+            mas = np.asarray(tables.M_AS(d.eq["phi"], d.eq["gamma"])[ch], float)
+            f = np.asarray(tables.F(d.eq["phi"], d.eq["gamma"], d.cmu)[ch], float)
+            pre.append((dt, mas, first_order_lag(f, dt, getattr(base, zname))))
         for tau in taus:
-            lam = []
-            for d in data:
-                dt = float(d.t[1] - d.t[0])
-                mas = tables.M_AS(d.eq["phi"], d.eq["gamma"])[ch]
-                f = tables.F(d.eq["phi"], d.eq["gamma"], d.cmu)[ch]
-                lam.append(first_order_lag(np.asarray(mas, float), dt, tau) + first_order_lag(np.asarray(f, float), dt, getattr(base, zname)))
+            lam = [first_order_lag(mas, dt, tau) + zeta for dt, mas, zeta in pre]
             yv = cat[Mcol] - np.concatenate(lam)
             coef, *_ = np.linalg.lstsq(X, yv, rcond=None)
             rss = float(np.sum((yv - X @ coef) ** 2))

@@ -11,6 +11,12 @@ the input ``cmu`` is linearly interpolated within a step (first-order hold: the 
 midpoint stages see the mean of the two grid values). Output row n is the state at
 t[n] and the accelerations and aerodynamic moments evaluated there.
 
+Fitters without effects can use :func:`simulate_sens_raw`: the same RK4 (bit-identical
+with one interval per step), optionally with steps of several intervals where the input
+is constant (cubic Hermite rows in between), and the forward sensitivities of the
+outputs to parameters and initial conditions, differentiated through the RK4 stages
+(so they are the limit of finite differences of the simulated outputs).
+
 Mechanical stops: when |phi| reaches ``phi_limit`` or |gamma| reaches ``gamma_limit``
 after a step, the offending coordinate is clamped to the stop, both rates are set to
 zero and the attitude stays frozen for the rest of the run (the lags keep integrating
@@ -25,8 +31,9 @@ out)``: one Python call, the rest compiled.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -102,7 +109,7 @@ class Trajectory:
     stop_index: int = -1
 
     @classmethod
-    def from_out(cls, t: np.ndarray, cmu: np.ndarray, out: np.ndarray, stop: int) -> "Trajectory":
+    def from_out(cls, t: np.ndarray, cmu: np.ndarray, out: np.ndarray, stop: int) -> Trajectory:
         """Wrap a kernel output array (N, 12) (columns ``OUT_COLUMNS``)."""
         cols = {name: out[:, i] for i, name in enumerate(OUT_COLUMNS)}
         return cls(t=t, cmu=cmu, stop_index=int(stop), **cols)
@@ -111,7 +118,7 @@ class Trajectory:
         """State history (N, 8) in simulator order ``STATE_NAMES``."""
         return np.column_stack([getattr(self, n) for n in STATE_NAMES])
 
-    def to_frame(self) -> "pd.DataFrame":  # noqa: F821
+    def to_frame(self) -> "pd.DataFrame":  # noqa: F821, UP037
         """DataFrame with column ``t`` and every signal; units and stop in ``attrs``."""
         import pandas as pd  # only here: the model layer itself needs numpy/numba/scipy
 
@@ -463,3 +470,67 @@ def state_derivative(
     aux = _kernel.rhs_free(_theta(params), pk.phi, pk.gamma, pk.cmu, pk.coef, pk.k0, eff,
                            _x10(x), float(cmu), dx)
     return dx[:8].copy(), aux
+
+
+#: Entries of ``Effects.kernel_array()`` that switch a dynamic effect on (magnitudes);
+#: the others are shapes, irrelevant while their magnitude is zero.
+_EFFECT_MAGNITUDES = np.array([
+    _kernel.E_COULOMB_ROLL, _kernel.E_COULOMB_GAMMA, _kernel.E_TUBING_K_ROLL, _kernel.E_DI_A,
+    _kernel.E_DK_G, _kernel.E_TAU_C, _kernel.E_T_D, _kernel.E_BLOW_WN, _kernel.E_DCPD, _kernel.E_DDGD,
+    _kernel.E_HYST_PHI, _kernel.E_HYST_GAMMA, _kernel.E_BEND_PHI, _kernel.E_BEND_GAMMA,
+])
+
+
+def sensitivities_supported(eff: np.ndarray) -> bool:
+    """True when :func:`simulate_sens_raw` models ``eff`` (an ``Effects.kernel_array()``):
+    no dynamic effect switched on."""
+    return not np.any(np.asarray(eff)[_EFFECT_MAGNITUDES] != 0.0)
+
+
+def simulate_sens_raw(
+    theta: np.ndarray,
+    packed: PackedTables,
+    t_cat: np.ndarray,
+    cmu_cat: np.ndarray,
+    offsets: np.ndarray,
+    x0s: np.ndarray,
+    vary: np.ndarray,
+    cols: np.ndarray,
+    out: np.ndarray,
+    sout: np.ndarray,
+    stops: np.ndarray,
+    kmax: int = 1,
+    initial_conditions: bool = True,
+) -> None:
+    """Free runs (no effects) with their forward sensitivities, in one compiled call.
+
+    The sensitivities are the exact derivatives of the discrete (RK4) solution, so
+    they agree with finite differences of :func:`simulate_many_raw` to the truncation
+    error of the differences, and replace them in Jacobians.
+
+    Parameters
+    ----------
+    theta : ndarray
+        (21,) packed parameters.
+    packed, t_cat, cmu_cat, offsets, x0s
+        As for :func:`simulate_many_raw` (one parameter vector).
+    vary : ndarray
+        int64 packed indices of the parameters to differentiate by (columns 0..n_g-1).
+    cols : ndarray
+        int64 output columns (``OUT_COLUMNS`` indices) whose sensitivities are wanted.
+    out : ndarray
+        (N_total, 12) outputs.
+    sout : ndarray
+        (N_total, len(cols), n_g + 4) (or n_g without initial conditions): d out /d
+        column; columns n_g..n_g+3 are each run's own phi0, gamma0, phi_d0, gamma_d0
+        with the lags steady at the initial attitude (as :func:`initial_state`).
+    stops : ndarray
+        int64 (n_runs,) stop indices.
+    kmax : int
+        Longest RK4 step in grid intervals (1: the grid, as :func:`simulate_raw`; more:
+        see ``_kernel.simulate_sens_into`` for where long steps are taken and how the
+        rows inside them are filled).
+    """
+    _kernel.simulate_sens_batch(theta, packed.phi, packed.gamma, packed.cmu, packed.coef, packed.k0,
+                                t_cat, cmu_cat, offsets, x0s, int(kmax), vary,
+                                4 if initial_conditions else 0, cols, out, sout, stops)
