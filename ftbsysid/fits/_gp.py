@@ -297,7 +297,7 @@ def modes_from_cov(cov: np.ndarray, frac: float = 0.99, max_modes: int = 15,
     if tot <= 0:
         return np.zeros((n, 0)), np.zeros(0)
     kmax = min(n, max(2 * max_modes, 10))
-    if n > 200 and kmax < n - 1:
+    if n > 200 and 3 * kmax < n:  # Lanczos pays only for a few of many modes
         from scipy.sparse.linalg import eigsh
 
         lam, U = eigsh(C, k=kmax, which="LA")

@@ -33,8 +33,10 @@ weight tare), :func:`build_static_database` makes
   (at most ``MAX_MODES_LEVEL`` per channel; each touches its level only);
 * the no-blowing **equilibrium** (``find_equilibrium`` on the table) with its covariance
   from the modes (implicit-function theorem);
-* **static derivatives** at the equilibrium from a weighted local linear regression of
-  the no-blowing hold means in a window (the reported values), and the GP gradient with
+* **static derivatives** at the equilibrium from a weighted local regression of the
+  no-blowing hold means in a window (the reported values; linear terms, plus the
+  curvature terms the holds resolve, so that the slope is the one at the equilibrium
+  and not the window's mean), and the GP gradient with
   its posterior sigma as a cross-check;
 * **blowing gains** (paper Eq. 14): per channel, the level GPs at the equilibrium
   attitude give ``M(c)`` at every level with |c| >= C_mu0 (full covariance); a GLS
@@ -994,6 +996,20 @@ def _derivatives(eq: Mapping[str, Any], zero: _Level, df: pd.DataFrame, Xh: np.n
     if np.ptp(dg[m]) > DIM_SPAN if m.any() else False:
         cols.append(dg[m])
         have.append(1)
+    # curvature terms where the holds resolve them: without them the slope is the
+    # window's mean slope, not the slope at the equilibrium (its sigma then ignores the
+    # bias: std z 1.3 to 2.0 over 6 synthetic campaigns; with them 0.7 to 1.0 over 10)
+    extra = []
+    if 0 in have:
+        extra.append(dp[m] ** 2)
+    if 1 in have:
+        extra.append(dg[m] ** 2)
+    if 0 in have and 1 in have:
+        extra.append(dp[m] * dg[m])
+    for e in extra:
+        trial = np.column_stack(cols + [e])
+        if m.sum() - trial.shape[1] >= 2 and np.linalg.matrix_rank(trial / np.abs(trial).max(0)) == trial.shape[1]:
+            cols.append(e)
     A = np.column_stack(cols)
     if m.sum() <= A.shape[1]:
         warn.append(f"only {int(m.sum())} no-blowing holds within +-{window / DEG:.0f} deg of the "

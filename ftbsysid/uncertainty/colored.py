@@ -10,11 +10,24 @@ residuals' own autocorrelation R(k):
 
     Cov = M^-1 [ sum_i sum_j S_i^T W R(i - j) W S_j ] M^-1
 
-Here R(k) is the biased sample autocorrelation of each run's residuals (the biased
-estimate keeps the sandwich positive semi-definite), summed over lags up to a cut-off
-with Bartlett weights (1 - |k|/(L+1)): the long-lag estimates are mostly noise, and the
-taper keeps their noise out without biasing the short-lag structure that matters. Runs
-are independent: their contributions add.
+R(k) is estimated per run in one of two ways (``method``):
+
+``"ar"`` (default)
+    A vector autoregression of order p (chosen by AIC, at most ``AR_MAX_ORDER``) is
+    fitted to the residuals by the multivariate Yule-Walker equations, and R(k) is that
+    process's autocovariance: the sample values for k <= p, continued beyond by the AR
+    recursion until it has decayed, and summed without a taper. This is the prewhitened
+    estimator of Andrews and Monahan (1992). It is positive semi-definite by
+    construction, and it keeps the long tail of strongly coloured residuals that a
+    taper cuts: with AR(1) residuals of coefficient 0.8 the Bartlett estimate at its
+    lag cut-off loses about a fifth of the long-run variance.
+``"bartlett"``
+    The biased sample autocorrelation, summed over lags up to a cut-off
+    (:func:`choose_max_lag`) with Bartlett weights (1 - |k|/(L+1)), which keep the
+    sandwich positive semi-definite.
+
+The double sum is a Toeplitz product, done by FFT convolution (O(N log N) per run and
+channel pair instead of O(N L)). Runs are independent: their contributions add.
 """
 
 from __future__ import annotations
@@ -23,6 +36,12 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+from scipy.signal import fftconvolve
+
+#: Highest order of the residuals' autoregression (method "ar").
+AR_MAX_ORDER = 12
+#: The AR autocovariance is continued until it falls below this fraction of R(0).
+AR_TAIL = 1e-4
 
 
 @dataclass(frozen=True)
@@ -112,12 +131,99 @@ def choose_max_lag(r: np.ndarray, cap: int | None = None, run_length: int = 5) -
     return int(cap)
 
 
+def ar_autocovariance(r: np.ndarray, max_order: int = AR_MAX_ORDER, tail: float = AR_TAIL,
+                      cap: int | None = None) -> tuple[np.ndarray, int]:
+    """Autocovariance of a vector AR model fitted to residuals (Yule-Walker, order by AIC).
+
+    Parameters
+    ----------
+    r : ndarray
+        (N, no) residuals.
+    max_order : int
+        Highest AR order tried.
+    tail : float
+        Continue the autocovariance beyond the order until every entry stays below
+        ``tail`` times the largest variance for ``order + 1`` consecutive lags.
+    cap : int, optional
+        Longest lag returned (default N - 1).
+
+    Returns
+    -------
+    R : ndarray
+        (L + 1, no, no): ``R[k, a, b] = E[r[i + k, a] r[i, b]]`` of the fitted process.
+    order : int
+        The chosen order.
+    """
+    r = np.asarray(r, float)
+    if r.ndim == 1:
+        r = r[:, None]
+    n, no = r.shape
+    cap = n - 1 if cap is None else int(min(cap, n - 1))
+    P = int(max(0, min(max_order, (n - 1) // 10, cap)))
+    G = autocorrelation(r, P)                      # sample, biased: block Toeplitz is PSD
+    scale = float(max(np.max(np.diag(G[0])), 1e-300))
+
+    def blk(k: int) -> np.ndarray:
+        return G[k] if k >= 0 else G[-k].T
+
+    best = (np.inf, 0, np.zeros((no, 0)))
+    for p in range(P + 1):
+        if p == 0:
+            A = np.zeros((no, 0))
+            S = G[0]
+        else:
+            T = np.block([[blk(k - j) for k in range(p)] for j in range(p)])
+            Rr = np.hstack([G[k] for k in range(1, p + 1)])
+            try:
+                A = np.linalg.solve(T.T, Rr.T).T       # A T = Rr
+            except np.linalg.LinAlgError:
+                break
+            S = G[0] - sum(A[:, j * no:(j + 1) * no] @ G[j + 1].T for j in range(p))
+        sign, logdet = np.linalg.slogdet(0.5 * (S + S.T) / scale)
+        if sign <= 0:
+            break
+        aic = n * logdet + 2.0 * p * no * no
+        if aic < best[0]:
+            best = (aic, p, A)
+    _, p, A = best
+    out = [G[k] for k in range(p + 1)]
+    quiet = 0
+    k = p
+    while k < cap and quiet <= p:
+        k += 1
+        Rk = sum((A[:, j * no:(j + 1) * no] @ (out[k - 1 - j] if k - 1 - j >= 0 else out[j + 1 - k].T)
+                  for j in range(p)), np.zeros((no, no)))
+        out.append(Rk)
+        quiet = quiet + 1 if np.max(np.abs(Rk)) < tail * scale else 0
+    return np.stack(out), p
+
+
+def _toeplitz_sandwich(G: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """``sum_i sum_j G_i^T R(i - j) G_j`` with R(-k) = R(k)^T, by FFT convolution.
+
+    G: (N, no, p); R: (L + 1, no, no).
+    """
+    n, no, p = G.shape
+    L = R.shape[0] - 1
+    B = np.zeros((p, p))
+    for a in range(no):
+        for b in range(no):
+            # h[m] = E[r_{i,a} r_{i-m,b}] for m = -L..L
+            h = np.concatenate([R[:0:-1, b, a], R[:, a, b]])
+            if not np.any(h):
+                continue
+            Y = fftconvolve(h[:, None], G[:, b, :], mode="full", axes=0)[L:L + n]
+            B += G[:, a, :].T @ Y
+    return B
+
+
 def cramer_rao(
     sens: Sequence[np.ndarray],
     resid: Sequence[np.ndarray],
     weight: np.ndarray,
     max_lag: int | None = None,
     prior_information: np.ndarray | None = None,
+    method: str = "ar",
 ) -> CramerRao:
     """Conventional and coloured-residual Cramer-Rao bounds over several runs.
 
@@ -134,11 +240,16 @@ def cramer_rao(
     prior_information : ndarray, optional
         (p, p) information added by priors (penalty terms of the fit), which do not
         have coloured residuals.
+    method : {"ar", "bartlett"}
+        How the residuals' autocovariance is estimated (module docstring). With
+        ``"ar"``, ``max_lag`` caps the continued autocovariance.
 
     Returns
     -------
     CramerRao
     """
+    if method not in ("ar", "bartlett"):
+        raise ValueError("method must be 'ar' or 'bartlett'")
     W = np.diag(weight) if np.ndim(weight) == 1 else np.asarray(weight, float)
     p = sens[0].shape[2]
     M = np.zeros((p, p)) if prior_information is None else np.array(prior_information, float)
@@ -149,17 +260,13 @@ def cramer_rao(
         r = np.asarray(r, float).reshape(S.shape[0], S.shape[1])
         G = np.einsum("ab,nbp->nap", W, S)  # W S_i
         M += np.einsum("nap,naq->pq", S, G)
-        L = choose_max_lag(r) if max_lag is None else int(min(max_lag, S.shape[0] - 1))
-        lags.append(L)
-        R = autocorrelation(r, L)
-        n = S.shape[0]
-        # B = sum_k w_k sum_i G_{i+k}^T R(k) G_i  (+ its transpose for k > 0)
-        Bk = np.einsum("nap,ab,nbq->pq", G, R[0], G)
-        for k in range(1, L + 1):
-            w = 1.0 - k / (L + 1.0)
-            C = np.einsum("nap,ab,nbq->pq", G[k:], R[k], G[: n - k])
-            Bk += w * (C + C.T)
-        B += Bk
+        if method == "ar":
+            R, _ = ar_autocovariance(r, cap=max_lag)
+        else:
+            L = choose_max_lag(r) if max_lag is None else int(min(max_lag, S.shape[0] - 1))
+            R = autocorrelation(r, L) * (1.0 - np.arange(L + 1) / (L + 1.0))[:, None, None]
+        lags.append(R.shape[0] - 1)
+        B += _toeplitz_sandwich(G, R)
     Minv = _inv(M)
     cov = Minv @ B @ Minv
     return CramerRao(cov=0.5 * (cov + cov.T), cov_white=Minv, max_lag=tuple(lags))
