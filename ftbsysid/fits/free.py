@@ -26,12 +26,15 @@ Hermite coefficients are linear in the node values). MINPACK's Levenberg-Marquar
 Uncertainty. Sigma = Cramer-Rao bound with Morelli and Klein's coloured-residual
 correction (:mod:`ftbsysid.uncertainty.colored`). The static table is uncertain too (the
 GP posterior of the static database): by default its modes over the region the free runs
-visit are fitted jointly with a N(0, 1) prior each, so their uncertainty is part of the
-bound; with ``refine_static=False`` the table is held and its modes are propagated to
-first order (d theta / d z = -(S^T W S)^-1 S^T W dy/dz). A bootstrap over runs is a
-second opinion. Measured on synthetic campaigns (benchmarks/calibration_free.py): right
-for data made by the model itself, 1.3 to 1.8 times too small for the most correlated
-derivatives through the whole measurement chain, more with estimated tables.
+visit (nearly complete: all but 1e-6 of the variance) are rotated onto the directions
+these runs inform (``_informed_rotation``); those are fitted jointly with a N(0, 1) prior
+each, so their uncertainty is part of the bound, and the others, which move the outputs
+little, are propagated to first order (d theta / d z = -(S^T W S)^-1 S^T W dy/dz), as
+all modes are with ``refine_static=False``. A bootstrap over runs is a second opinion.
+Measured on synthetic campaigns through the whole measurement chain
+(tests/uncertainty): with the true tables 62 to 80 % of 50 realisations within 1 sigma
+for every parameter; with tables from sparse holds 67 % within 1 sigma and 89 % within 2,
+pooled over 8 realisations (largest deviation 4.2 sigma).
 """
 
 from __future__ import annotations
