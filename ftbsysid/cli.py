@@ -38,10 +38,12 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from ftbsysid.fits.static import StaticFitError
     from ftbsysid.fits.step import StepFitError
     from ftbsysid._util import OutputIsInput
+    from ftbsysid.gap.bench import BenchError
     from ftbsysid.ingest import BadRunFile
 
     return (BadRunFile, BadSpec, CampaignExists, FileNotFoundError, NotADirectoryError, PermissionError,
-            StepFitError, StaticFitError, FreeFitError, json.JSONDecodeError, OutputIsInput, BadGapInput)
+            StepFitError, StaticFitError, FreeFitError, json.JSONDecodeError, OutputIsInput, BadGapInput,
+            BenchError)
 
 
 def _run(fn: Callable[[], T]) -> T:
@@ -449,6 +451,69 @@ def gap(
 
 class BadGapInput(ValueError):
     """A bad option or input of the gap command (exit 2)."""
+
+
+@app.command("gap-bench")
+def gap_bench(
+    effects: str | None = typer.Option(None, "--effects", help="Comma-separated effects to inject one at a time "
+                                          "(default: every effect the bench can inject; none: only the null case)."),
+    seeds: int = typer.Option(3, "--seeds", help="Campaigns (seeds 0..N-1) per effect and for the null case."),
+    base: str = typer.Option("truth", "--base", help="Base model given to the diagnosis: truth (the generator's, "
+                             "without the effect) or identify (the toolkit's own identification)."),
+    pairs: bool = typer.Option(False, "--pairs", help="Also the two-effect campaigns (both effects must be ranked)."),
+    pair: list[str] | None = typer.Option(None, "--pair", metavar="A+B", help="A two-effect campaign (repeatable; implies --pairs)."),
+    pair_seeds: int | None = typer.Option(None, "--pair-seeds", help="Seeds of the two-effect campaigns (default --seeds)."),
+    null: bool = typer.Option(True, "--null/--no-null", help="Include the null campaigns (no effect)."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Campaigns run at once on local worker processes."),
+    scheduler: str | None = typer.Option(None, "--scheduler", metavar="ADDRESS", help="Run the campaigns on a Dask cluster."),
+    json_out: Path | None = typer.Option(None, "--json", help="Write the cases, confusion matrix and summary as JSON."),
+    out: Path | None = typer.Option(None, "--out", help="Folder for the campaigns (kept); default: a temporary folder."),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Blind bench of the gap diagnosis: inject effects at random realistic magnitudes, diagnose, score."""
+
+    def go() -> int:
+        from ftbsysid.gap.bench import BenchError, prepare_out, run_bench
+        from ftbsysid.parallel import Executor
+
+        _guard([json_out])
+        if seeds < 1:
+            raise BenchError(f"--seeds must be >= 1, got {seeds}")
+        names = [e.strip() for e in effects.split(",") if e.strip()] if effects else None
+        pair_list: Any = pairs
+        if pair:
+            pair_list = [tuple(x.strip() for x in p.split("+")) for p in pair]
+        if out is not None:
+            prepare_out(out)
+        with Executor(workers, scheduler, progress=False if quiet else None, label="gap bench") as ex:
+            if not ex.serial:
+                try:
+                    ex.client()
+                except (OSError, ValueError) as e:
+                    where = f"--scheduler {scheduler}: cannot reach the Dask scheduler" if scheduler else \
+                        f"--workers {workers}: cannot start local workers"
+                    typer.echo(f"error: {where} ({_one_line(str(e))})", err=True)
+                    return EXIT_BAD_INPUT
+            shown = [0]
+
+            def progress(part: Any) -> None:
+                # each finished chunk: its campaigns' lines, and the JSON so far
+                if not quiet:
+                    for c in part.cases[shown[0]:]:
+                        typer.echo("\n".join(part.case_lines(c)))
+                shown[0] = len(part.cases)
+                if json_out is not None:
+                    _write_json(json_out, part.to_dict())
+
+            res = run_bench(names, seeds, base=base, pairs=pair_list, null=null, out=out, map=ex,
+                            pair_seeds=pair_seeds, chunk=2 * max(1, workers), progress=progress)
+        if not quiet:
+            typer.echo(res.report())
+        if json_out is not None:
+            _write_json(json_out, res.to_dict())
+        return EXIT_OK if res.summary()["passed"] else EXIT_FAILED
+
+    raise typer.Exit(_run(go))
 
 
 

@@ -292,10 +292,18 @@ def _physics(script: _Script, spec: CampaignSpec, tables: Any, effects: Any) -> 
     else:
         M_aero = np.zeros((t.size, 3))
         F_aero = np.zeros((t.size, 3))
-    return dict(
+    out = dict(
         t=t, phi=phi, gamma=gamma, phi_d=phi_d, gamma_d=gamma_d, phi_dd=phi_dd, gamma_dd=gamma_dd,
         M_phi=M_phi, M_gamma=M_gamma, M_aero=M_aero, F_aero=F_aero, cmu_cmd=cmu,
     )
+    if effects is not None and (effects.sensor_lag > 0.0 or effects.accel_scale != 0.0):
+        # what the sensors report (potentiometer lag, accelerometer scale): only the
+        # readings change, the physics (balance loads, motor torque) stays true
+        from ftbsysid.model.effects import apply_sensor_effects
+
+        out["phi_meas"], out["gamma_meas"], out["gamma_dd_meas"] = apply_sensor_effects(
+            effects, t, phi, gamma, gamma_dd)
+    return out
 
 
 # ---------------------------------------------------------------------------------------
@@ -396,15 +404,18 @@ def _sense(
     volts = zero + np.linalg.solve(inst.calibration, loads.T).T
     balance = quantise(volts, s.adc_bits, s.adc_range)
     dpv, z = inst.pot_phi
-    pot_phi = quantise(np.degrees(phi + rng.normal(0.0, s.noise_pot_deg * DEG, phi.size)) / dpv + z, s.adc_bits, s.adc_range)
+    phi_pot = _at(t_daq, phys, "phi_meas") if "phi_meas" in phys else phi
+    pot_phi = quantise(np.degrees(phi_pot + rng.normal(0.0, s.noise_pot_deg * DEG, phi.size)) / dpv + z, s.adc_bits, s.adc_range)
 
     # --- suspension: gamma potentiometer, accelerometers, motor torque
     ts = t_acq["suspension"]
     gamma = _at(ts, phys, "gamma")
     gdd = _at(ts, phys, "gamma_dd")
     dgv, zg = inst.pot_gamma
-    pot_gamma = quantise(np.degrees(gamma + rng.normal(0.0, s.noise_pot_deg * DEG, ts.size)) / dgv + zg, s.adc_bits, s.adc_range)
-    acc = inst.accel_radius[None, :] * gdd[:, None] + rng.normal(0.0, s.noise_accel, (ts.size, 2))
+    gamma_pot = _at(ts, phys, "gamma_meas") if "gamma_meas" in phys else gamma
+    gdd_acc = _at(ts, phys, "gamma_dd_meas") if "gamma_dd_meas" in phys else gdd
+    pot_gamma = quantise(np.degrees(gamma_pot + rng.normal(0.0, s.noise_pot_deg * DEG, ts.size)) / dgv + zg, s.adc_bits, s.adc_range)
+    acc = inst.accel_radius[None, :] * gdd_acc[:, None] + rng.normal(0.0, s.noise_accel, (ts.size, 2))
     accel = quantise(acc / inst.accel_gain + inst.accel_zero, s.adc_bits, s.adc_range)
     torque = (m.I_A * gdd + m.k_G * np.sin(gamma) + m.k_T * gamma + rng.normal(0.0, s.noise_torque, ts.size)).astype(np.float32)
 

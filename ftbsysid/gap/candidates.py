@@ -99,6 +99,7 @@ class Task:
     floor: RefitResult | None = None  # the base fit on the same runs (full fits only)
     starts: tuple[Mapping[str, float], ...] = ()  # several starting values of the effect (lowest wins)
     horizons: tuple[float, ...] = (1.0,)
+    warm_shifts: Mapping[str, float] = field(default_factory=dict)  # run_id -> clock offset [s]
 
 
 @dataclass(frozen=True)
@@ -119,7 +120,7 @@ def run_task(task: Task, data: GapData, tables: StaticTables) -> TaskResult:
         # base fitted on whole runs off its optimum for nothing.
         hz = task.horizons if (i > 0 or not task.starts) else (1.0,)
         f = refit(train, tables, task.warm_theta, task.effect, ics=task.warm_ics, start=start or None,
-                  max_nfev=task.max_nfev, horizons=hz)
+                  max_nfev=task.max_nfev, horizons=hz, shifts=task.warm_shifts)
         if fit is None or f.chi2 < fit.chi2:
             fit = f
     if task.effect is not None and task.floor is not None and fit.chi2 > task.floor.chi2:
@@ -128,12 +129,17 @@ def run_task(task: Task, data: GapData, tables: StaticTables) -> TaskResult:
         off = {f: 0.0 for f in effect_fields(task.effect)}
         fit = RefitResult(task.effect, task.floor.theta, off, task.floor.ics, task.floor.chi2, task.floor.n,
                           task.floor.n_params + len(off), np.full((len(off), len(off)), np.nan), task.floor.converged,
-                          fit.nfev)
+                          fit.nfev, task.floor.shifts)
     held: dict[str, np.ndarray] = {}
     if task.test:
         test = data.subset(task.test)
+        # the withheld runs' initial conditions (and clock offsets) are nuisances refitted
+        # with the model held; they start from the full fit's, which saw those runs: from
+        # the rough guess of the data a divergent run's output-error fit can end in another
+        # basin, and the held-out score would measure that, not the model (seen as
+        # held-out "gains" of 20000 noise units for effects fitted to zero)
         ev = refit(test, tables, fit.theta, task.effect, start=dict(fit.values), fix_globals=True,
-                   max_nfev=10)
+                   max_nfev=10, ics=task.warm_ics, shifts=task.warm_shifts)
         held = residuals_by_run(test, tables, ev)
     return TaskResult(task, fit, held)
 

@@ -11,21 +11,33 @@ Two kinds of record carry the model's errors:
   table's level at that attitude.
 
 The noise floor comes from the data: the locked record before release (free runs),
-the record before the step (step runs). Never from the generator's settings.
+the record before the step (step runs). Never from the generator's settings. For the free
+runs it is the standard deviation of the locked record about its linear trend, not the
+free fit's second-difference estimate: the reader's anti-alias boxcar and the resampling
+of the suspension channel onto the acquisition clock colour that channel's noise, and
+second differences of coloured noise under-read its variance (by some 10-20 % for
+gamma), which would show as a "gap" of pure noise.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Sequence
 
 import numpy as np
 
 from ftbsysid.fits.free import FreeRunData, prepare_free_runs
 
-#: Channels of the free runs (fitted) and of the step runs (increments).
-FREE_CHANNELS = ("phi", "gamma")
+#: Channels of the free runs (fitted) and of the step runs (increments). The free runs'
+#: balance moment about the gamma axis is compared too (as ``M_gamma_free``, to keep it
+#: apart from the step runs' increments): it is the aerodynamic moment only, so it
+#: separates what the suspension does (a residual inertia, gravity, delay of the motor's
+#: cancellation) from an aerodynamic derivative (D_gdd, D_gd) that moves phi and gamma
+#: the same way; in phi and gamma alone a residual inertia is absorbed by D_gdd.
+FREE_CHANNELS = ("phi", "gamma", "M_gamma_free")
+#: The run columns those channels are read from.
+FREE_COLUMNS = ("phi", "gamma", "M_gamma")
 STEP_CHANNELS = ("M_phi", "M_gamma")
 
 
@@ -80,8 +92,9 @@ class GapData:
     free : tuple of FreeRunData
     step : tuple of StepRunData
     free_noise : tuple of ndarray
-        Per free run, the (n, 2) locked record before release (phi, gamma) minus its
-        mean [rad], for the noise spectrum (may have zero rows).
+        Per free run, the (n, 3) locked record before release (phi, gamma, M_gamma)
+        about its linear trend [rad, rad, N m], for the noise floor and its spectrum
+        (may have zero rows).
     """
 
     free: tuple[FreeRunData, ...]
@@ -126,16 +139,22 @@ def gap_data(campaign: Any, use_steps: bool = True) -> GapData:
         When the campaign has neither free nor usable step runs.
     """
     runs = list(getattr(campaign, "free", ())) + list(getattr(campaign, "closed_loop", ()) or ())
-    free = prepare_free_runs(runs, FREE_CHANNELS) if runs else []
+    free = prepare_free_runs(runs, FREE_COLUMNS) if runs else []
     noise = []
     for run in runs:
         try:
             locked = run.segment("locked")
-            arr = np.column_stack([locked[c].to_numpy(float) for c in FREE_CHANNELS])
+            arr = np.column_stack([locked[c].to_numpy(float) for c in FREE_COLUMNS])
             arr = arr[np.all(np.isfinite(arr), axis=1)]
         except KeyError:
-            arr = np.zeros((0, 2))
-        noise.append(arr - arr.mean(axis=0) if len(arr) else arr)
+            arr = np.zeros((0, len(FREE_COLUMNS)))
+        if len(arr):
+            t = np.arange(len(arr), dtype=float)
+            arr = arr - np.polyval(np.polyfit(t, arr, 1), t[:, None]) if len(arr) >= 3 else arr - arr.mean(axis=0)
+        noise.append(arr)
+    # the noise floor of each free run: the locked record's variance (see module doc)
+    free = [replace(d, sigma=np.where(np.std(nz, axis=0, ddof=2) > 0, np.std(nz, axis=0, ddof=2), d.sigma))
+            if len(nz) >= 50 else d for d, nz in zip(free, noise)]
     steps = []
     if use_steps:
         from ftbsysid.fits.step import StepFitError

@@ -7,10 +7,16 @@ withheld runs (:mod:`ftbsysid.gap.candidates`) and gives a verdict:
 
 * an effect name: the best held-out candidate that *explains* the gap: its
   likelihood-ratio p-value is below ``alpha``, it lowers the held-out chi-square by more
-  than ``min_gain`` noise units (times the noise colour) and it closes at least
-  ``min_closed`` of the held-out gap above the noise;
-* ``"none"``: no region of any channel is above the noise and no candidate explains
-  anything: the model is as good as the data can tell, and no effect is invented;
+  than ``min_gain`` noise units (times the noise colour), it closes at least
+  ``min_closed`` of the held-out gap above the noise and its fitted magnitude is
+  resolved (``min_z``); and there is a gap to explain: a significant region, or (a
+  misfit spread too thinly for any region, such as a dead time the refitted lags mostly
+  absorb) the candidate's own evidence is strong (LR p below ``alpha**2``, held-out gain
+  above ``strong_gain`` colour units), when the region where its held-out residual
+  shrinks most localises it;
+* ``"none"``: no region of any channel is above the noise and no candidate has strong
+  evidence: the model is as good as the data can tell, and no effect is invented (a
+  candidate that only lowers a sub-noise excess is mentioned in the reason, not named);
 * ``"unexplained"``: a gap is there but no candidate explains it; the sparse regression
   (:mod:`ftbsysid.gap.sindy`) hints at the missing term.
 
@@ -72,6 +78,12 @@ class GapSettings:
         Held-out chi-square gain, in units of the noise colour, a candidate must bring.
     min_closed : float
         Fraction of the held-out gap above noise a candidate must close [-].
+    min_z : float
+        The fitted magnitude must be at least this many standard errors from zero (in
+        one of its fields) [-].
+    strong_gain : float
+        Without a significant region, a candidate is named only with an LR p below
+        ``alpha**2`` and a held-out gain above this many noise-colour units [-].
     tie_tolerance : float
         Fraction of the gap the winner leaves (held-out chi-square above noise) within
         which a runner-up ties [-].
@@ -92,6 +104,8 @@ class GapSettings:
     alpha: float = 1e-3
     min_gain: float = 10.0
     min_closed: float = 0.2
+    min_z: float = 3.0
+    strong_gain: float = 10.0
     tie_tolerance: float = 0.1
     tie_z: float = 3.0
     use_steps: bool = True
@@ -234,7 +248,7 @@ class GapDiagnosis:
         """
         s = self.settings
         say = progress or (lambda _m: None)
-        params, tables, ics = _resolve_base(campaign, base, tables, say)
+        params, tables, ics, shifts0 = _resolve_base(campaign, base, tables, say)
         data = gap_data(campaign, use_steps=s.use_steps)
         if holdout:
             unknown = set(holdout) - set(data.run_ids)
@@ -245,7 +259,7 @@ class GapDiagnosis:
         untestable = {n: why for n in names if (why := testability(n, data, tables))}
         testable = [n for n in names if n not in untestable]
         splits = folds(data, s.n_folds, holdout)
-        colour = max([inflation(nz[:, c]) for nz in data.free_noise if len(nz) >= 50 for c in range(2)]
+        colour = max([inflation(nz[:, c]) for nz in data.free_noise if len(nz) >= 50 for c in range(nz.shape[1])]
                      + [inflation(st.noise[:, c]) for st in data.step if len(st.noise) >= 50 for c in range(2)]
                      + [1.0])
 
@@ -253,16 +267,23 @@ class GapDiagnosis:
         say("base refit")
         all_ids = data.run_ids
         hz = tuple(s.horizons)
-        base_full = run_tasks([Task(None, -1, all_ids, (), theta, {}, ics, s.max_nfev, horizons=hz)],
-                              data, tables, map)[0].fit
+        # the base gets three times the iterations of a candidate: every candidate starts
+        # from it and iterates on, so a base left short of its optimum would hand each
+        # candidate a "gain" that is only the optimiser's (seen as 500 noise units of
+        # held-out gain for effects fitted to zero in a campaign without any)
+        base_full = run_tasks([Task(None, -1, all_ids, (), theta, {}, ics, 3 * s.max_nfev, horizons=hz,
+                                    warm_shifts=shifts0)], data, tables, map)[0].fit
         say(f"{len(testable)} candidate refits")
         full_tasks = [Task(n, -1, all_ids, (), base_full.theta, effect_start(n), base_full.ics, s.max_nfev,
-                           floor=base_full, starts=effect_starts(n), horizons=hz) for n in testable]
+                           floor=base_full, starts=effect_starts(n), horizons=hz, warm_shifts=base_full.shifts)
+                      for n in testable]
         full = {r.task.effect: r.fit for r in run_tasks(full_tasks, data, tables, map)}
         full[None] = base_full
         # phase 2: (candidate, fold) refits and held-out evaluation
         say(f"{(len(testable) + 1) * len(splits)} cross-validation refits")
-        cv_tasks = [Task(n, k, tr, te, full[n].theta, dict(full[n].values), full[n].ics, s.fold_nfev)
+        cv_tasks = [Task(n, k, tr, te, full[n].theta, dict(full[n].values), full[n].ics,
+                         s.fold_nfev,
+                         warm_shifts=full[n].shifts)
                     for n in [None, *testable] for k, (tr, te) in enumerate(splits)]
         held: dict[str | None, dict[str, np.ndarray]] = {}
         for r in run_tasks(cv_tasks, data, tables, map):
@@ -297,9 +318,14 @@ class GapDiagnosis:
             p, note = p_value(n, lr, k)
             closed = _closed(data, {r: v for r, v in base_ho.items() if r in aff}, {r: v for r, v in ho.items() if r in aff})
             shrink = _region_shrink(data, base_ho, ho, top) if top else None
-            q = bool(p < s.alpha and gain > s.min_gain * colour and closed >= s.min_closed)
+            est = param_estimates(f, colour)
+            # the fitted magnitude must be resolved (|value| >= min_z sigma in one field at
+            # least): an effect fitted to zero explains nothing, whatever the scores say
+            zs = [abs(e["value"]) / e["stderr"] for e in est.values() if e["stderr"]]
+            resolved = (max(zs) >= s.min_z) if zs else True
+            q = bool(p < s.alpha and gain > s.min_gain * colour and closed >= s.min_closed and resolved)
             scores.append(CandidateScore(
-                name=n, parameters=param_estimates(f, colour), heldout_chi2=chi, heldout_n=int(sum(v.size for r, v in ho.items() if r in aff)),
+                name=n, parameters=est, heldout_chi2=chi, heldout_n=int(sum(v.size for r, v in ho.items() if r in aff)),
                 heldout_gain=gain, gap_closed=closed, d_aic=(f.chi2 + 2 * k) - base_full.chi2,
                 d_bic=(f.chi2 + k * math.log(max(f.n, 1))) - base_full.chi2, lr=lr, p_value=p, p_value_note=note,
                 region_shrink=shrink, rms_before=rms_b, rms_after=channel_rms(data, ho), qualifies=q))
@@ -308,7 +334,16 @@ class GapDiagnosis:
         scores = [replace(c, rank=i + 1) for i, c in enumerate(scores)]
 
         sig = [f for f in findings if f.significant]
-        winners = [c for c in scores if c.qualifies]
+        # an effect is named only where there is a gap to explain: a region above the
+        # noise, or, where the misfit is spread too thinly for any region to stand out (a
+        # dead time the refitted lags mostly absorb), a candidate whose own evidence is a
+        # gap above noise by itself: LR p below alpha^2 and a held-out gain of
+        # strong_gain noise-colour units. A candidate that only lowers a sub-noise excess
+        # (a noise floor a few per cent off, a clock misalignment) is not claimed.
+        strong = [c for c in scores if c.qualifies and c.p_value < s.alpha ** 2
+                  and c.heldout_gain > s.strong_gain * colour]
+        winners = [c for c in scores if c.qualifies] if sig else strong
+        unclaimed = next((c for c in scores if c.qualifies), None) if not winners else None
         sindy = None
         augmented = None
         if winners:
@@ -335,10 +370,20 @@ class GapDiagnosis:
                       f"(held-out chi2 -{w.heldout_gain:.0f} noise units, LR p = {w.p_value:.1e})")
             if ties:
                 reason += "; " + ", ".join(ties) + " explain(s) the data about as well: these data cannot tell them apart"
-            verdict = {"effect": w.name, "ties": ties, "reason": reason, "parameters": dict(w.parameters)}
+            region, reg_shrink = top, w.region_shrink
+            if top is None:
+                # no region stands out on its own: localise by where the winner's held-out
+                # residual shrinks most (the most significant drop of any region)
+                region = _effect_region(data, base_ho, held.get(w.name, {}), findings)
+                reg_shrink = _region_shrink(data, base_ho, held.get(w.name, {}), region) if region else None
+                reason += (" (no region is above the noise on its own: the effect's own evidence names it; "
+                           f"it acts most in {region.channel} {region.region})" if region else "")
+            verdict = {"effect": w.name, "ties": ties, "reason": reason, "parameters": dict(w.parameters),
+                       "region": region.to_dict() if region else None,
+                       "localised_by": "finding" if top is not None else "winner's held-out shrink"}
             augmented = _augmented_doc(full[w.name], w, colour)
             shrink = {"rms_before": w.rms_before, "rms_after": w.rms_after, "gap_closed": w.gap_closed,
-                      "region": top.to_dict() if top else None, "shrink_in_region": w.region_shrink}
+                      "region": region.to_dict() if region else None, "shrink_in_region": reg_shrink}
         elif sig:
             from ftbsysid.gap.sindy import sparse_hint
 
@@ -349,9 +394,13 @@ class GapDiagnosis:
             shrink = {"rms_before": rms_b, "rms_after": rms_b, "gap_closed": 0.0,
                       "region": sig[0].to_dict(), "shrink_in_region": None}
         else:
-            verdict = {"effect": "none", "ties": [], "parameters": {},
-                       "reason": "no region of any channel is above the noise floor and no candidate explains "
-                                 "anything: no gap beyond the noise"}
+            reason = "no region of any channel is above the noise floor: no gap beyond the noise"
+            if unclaimed is not None:
+                reason += (f" (the best candidate, {unclaimed.name}, lowers the held-out chi-square by "
+                           f"{unclaimed.heldout_gain:.0f} noise units; with no gap above the noise it is not claimed)")
+            else:
+                reason += " and no candidate explains anything"
+            verdict = {"effect": "none", "ties": [], "parameters": {}, "reason": reason}
             shrink = {"rms_before": rms_b, "rms_after": rms_b, "gap_closed": 0.0, "region": None,
                       "shrink_in_region": None}
         base_doc = {"parameters": {n: float(base_full.theta[PACKED_NAMES.index(n)]) for n in
@@ -382,7 +431,8 @@ def _affected_runs(data: GapData, tables: StaticTables, fit: Any, name: str, thr
 
     on = Effects.only(name)
     vals = {f: float(getattr(on, f)) for f in EFFECTS[name].fields}
-    alt = RefitResult(name, fit.theta, vals, fit.ics, fit.chi2, fit.n, fit.n_params, np.zeros((0, 0)), True, 0)
+    alt = RefitResult(name, fit.theta, vals, fit.ics, fit.chi2, fit.n, fit.n_params, np.zeros((0, 0)), True, 0,
+                      fit.shifts)
     r0 = residuals_by_run(data, tables, fit)
     r1 = residuals_by_run(data, tables, alt)
     return {k for k in r0 if np.nanmax(np.abs(r0[k] - r1[k])) > threshold}
@@ -393,11 +443,12 @@ def _closed(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[str,
     improves (a channel it does not touch would only dilute the figure)."""
     gain = gap = 0.0
     for run_ids, sl in (([d.run_id for d in data.free], None), ([s.run_id for s in data.step], None)):
-        for c in range(2):
-            b = [before[r][:, c] for r in run_ids if r in before and r in after]
-            a = [after[r][:, c] for r in run_ids if r in before and r in after]
-            if not b:
-                continue
+        ids = [r for r in run_ids if r in before and r in after]
+        if not ids:
+            continue
+        for c in range(before[ids[0]].shape[1]):
+            b = [before[r][:, c] for r in ids]
+            a = [after[r][:, c] for r in ids]
             sb = float(sum(np.sum(x ** 2) for x in b))
             sa = float(sum(np.sum(x ** 2) for x in a))
             n = sum(x.size for x in b)
@@ -412,6 +463,30 @@ def _region_shrink(data: GapData, before: Mapping[str, np.ndarray], after: Mappi
     """Fraction of the excess mean square of region ``f`` (held out) that is closed."""
     if f.kind == "frequency":
         return None
+    ss_b, ss_a, n = _region_sums(data, before, after, f)
+    if n == 0 or ss_b <= n:
+        return None
+    return float((ss_b - ss_a) / (ss_b - n))
+
+
+def _effect_region(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[str, np.ndarray],
+                   findings: Sequence[Finding]) -> Finding | None:
+    """The region (time or state) where ``after`` improves most on ``before``, by the
+    significance of the drop of the held-out sum of squares, ``(ss_b - ss_a) / sqrt(n)``."""
+    best, best_z = None, 0.0
+    for f in findings:
+        if f.kind == "frequency":
+            continue
+        ss_b, ss_a, n = _region_sums(data, before, after, f)
+        z = (ss_b - ss_a) / np.sqrt(n) if n else 0.0
+        if z > best_z:
+            best, best_z = f, z
+    return best
+
+
+def _region_sums(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[str, np.ndarray],
+                 f: Finding) -> tuple[float, float, int]:
+    """Held-out sums of squares before and after, and the samples, in region ``f``."""
     from ftbsysid.gap.data import FREE_CHANNELS, STEP_CHANNELS
 
     ss_b = ss_a = 0.0
@@ -430,9 +505,7 @@ def _region_shrink(data: GapData, before: Mapping[str, np.ndarray], after: Mappi
             ss_b += float(np.sum(before[d.run_id][m, c] ** 2))
             ss_a += float(np.sum(after[d.run_id][m, c] ** 2))
             n += int(m.sum())
-    if n == 0 or ss_b <= n:
-        return None
-    return float((ss_b - ss_a) / (ss_b - n))
+    return ss_b, ss_a, n
 
 
 def _resolve_base(campaign: Any, base: Any, tables: Any, say: Callable[[str], None]):
@@ -440,6 +513,7 @@ def _resolve_base(campaign: Any, base: Any, tables: Any, say: Callable[[str], No
     from ftbsysid.fits.free import FreeFitResult, base_params_from_run
 
     ics: dict[str, Any] = {}
+    shifts: dict[str, float] = {}
     runs = list(getattr(campaign, "free", ())) or list(getattr(campaign, "step", ()))
     rig = base_params_from_run(runs[0]) if runs else ModelParams()
     if base is None:
@@ -459,6 +533,9 @@ def _resolve_base(campaign: Any, base: Any, tables: Any, say: Callable[[str], No
         params = base.params
         tables = tables if tables is not None else (base.tables if base.tables is not None else None)
         ics = {k: np.asarray(v, float) for k, v in base.initial_conditions.items()}
+        for r in (getattr(base.result, "extra", None) or {}).get("per_run", []):
+            if isinstance(r, Mapping) and r.get("clock_offset_s") is not None and "run_id" in r:
+                shifts[str(r["run_id"])] = float(r["clock_offset_s"])
     elif isinstance(base, ModelParams):
         params = base
     elif isinstance(base, Mapping):
@@ -476,7 +553,7 @@ def _resolve_base(campaign: Any, base: Any, tables: Any, say: Callable[[str], No
         say("static database")
         tables = build_static_database(campaign)
     tables = tables.tables if hasattr(tables, "tables") and not isinstance(tables, StaticTables) else tables
-    return params, tables, ics
+    return params, tables, ics, shifts
 
 
 def _augmented_doc(fit: Any, score: CandidateScore, colour: float) -> dict[str, Any]:

@@ -6,19 +6,27 @@ next to the dynamic parameters and each free run's initial conditions. A refit s
 from the base fit (warm start) and needs few iterations.
 
 Parameter vector ``x = [globals (vary), effect magnitudes, 4 initial conditions per
-free run]``. Residuals are normalised by each run's own noise floor, so the cost is a
-chi-square in units of that noise.
+free run, one clock offset per free run]``. Residuals are normalised by each run's own
+noise floor, so the cost is a chi-square in units of that noise.
+
+The clock offsets are the free fit's nuisance (``FreeFit(clock_offsets=True)``): the
+suspension computer's channel (gamma) is aligned to the acquisition clock only to a
+fraction of a sample, and a per-run time offset ``s_r`` of it, with the alignment's own
+uncertainty as a Gaussian prior (``FreeRunData.clock_sigma``, a prior residual
+``s_r / clock_sigma_r`` appended to the data residuals), keeps that misalignment out of
+the base model's gap; without it a candidate with a free parameter (a residual gravity,
+a lag) soaks up the excess and is "found" in data that have no effect.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from ftbsysid.fits.free import _NUISANCE_SCALE, _SCALE, _Problem, default_parameters
-from ftbsysid.gap.data import FREE_CHANNELS, GapData
+from ftbsysid.gap.data import FREE_COLUMNS, GapData
 from ftbsysid.model import ModelParams, StaticTables
 from ftbsysid.model.effects import EFFECTS, Effects, apply_sensor_effects
 from ftbsysid.model.params import FREE_FIT_NAMES, PACKED_NAMES, pack_params
@@ -89,6 +97,8 @@ class RefitResult:
         White-noise covariance of the effect fields (unscaled by colour).
     converged : bool
     nfev : int
+    shifts : dict
+        run_id -> fitted clock offset of the suspension channel (gamma) [s].
     """
 
     effect: str | None
@@ -101,6 +111,7 @@ class RefitResult:
     cov_effect: np.ndarray
     converged: bool
     nfev: int
+    shifts: Mapping[str, float] = field(default_factory=dict)
 
     def effects(self) -> Effects:
         return Effects(**dict(self.values)) if self.values else Effects()
@@ -110,7 +121,8 @@ class GapProblem:
     """Residuals of the model (base + optional effect) on a set of runs."""
 
     def __init__(self, data: GapData, tables: StaticTables, theta: np.ndarray, effect: str | None,
-                 vary: Sequence[str], effect_values: Mapping[str, float] | None = None):
+                 vary: Sequence[str], effect_values: Mapping[str, float] | None = None,
+                 clock_offsets: bool = True):
         self.data = data
         self.tables = tables
         self.theta0 = np.array(theta, float)
@@ -120,12 +132,14 @@ class GapProblem:
         self.vary_names = tuple(vary)
         self.vary = [PACKED_NAMES.index(n) for n in self.vary_names]
         self.nf = len(data.free)
-        self.prob = (_Problem(list(data.free), tables, self.theta0, self.vary, FREE_CHANNELS, [], 0,
-                              Effects().kernel_array()) if self.nf else None)
+        self.prob = (_Problem(list(data.free), tables, self.theta0, self.vary, FREE_COLUMNS, [], 0,
+                              Effects().kernel_array(), clock_offsets=clock_offsets) if self.nf else None)
         self.pk = tables.packed()
         self.n_g = len(self.vary)
         self.n_e = len(self.efields)
-        self.n_x = self.n_g + self.n_e + 4 * self.nf
+        self.n_s = self.prob.n_s if self.nf else 0
+        self.i_s = self.n_g + self.n_e + 4 * self.nf
+        self.n_x = self.i_s + self.n_s
 
     # -- x <-> pieces ----------------------------------------------------------------
     def split(self, x: np.ndarray) -> tuple[np.ndarray, Effects, np.ndarray]:
@@ -134,12 +148,22 @@ class GapProblem:
         vals = dict(self.evalues0)
         vals.update({f: float(v) for f, v in zip(self.efields, x[self.n_g: self.n_g + self.n_e])})
         eff = Effects(**vals) if vals else Effects()
-        ic = x[self.n_g + self.n_e:].reshape(self.nf, 4)
+        ic = x[self.n_g + self.n_e: self.i_s].reshape(self.nf, 4)
         return th, eff, ic
 
+    def shifts(self, x: np.ndarray) -> np.ndarray:
+        """Per free run, the clock offset of the suspension channel [s] (empty if not fitted)."""
+        return x[self.i_s: self.i_s + self.n_s]
+
+    def prior_residuals(self, x: np.ndarray) -> np.ndarray:
+        """Clock offset of run r over its prior sigma (``FreeRunData.clock_sigma``)."""
+        return self.shifts(x) / self.prob.s_prior if self.n_s else np.zeros(0)
+
     # -- model outputs -----------------------------------------------------------------
-    def free_outputs(self, th: np.ndarray, eff: Effects, ic: np.ndarray, thetas: np.ndarray | None = None) -> np.ndarray:
-        """(m, N_total, 2) predicted phi, gamma (sensor effects applied)."""
+    def free_outputs(self, th: np.ndarray, eff: Effects, ic: np.ndarray, thetas: np.ndarray | None = None,
+                     shifts: np.ndarray | None = None) -> np.ndarray:
+        """(m, N_total, 3) predicted phi, gamma, M_gamma (sensor effects applied, then the clock
+        offsets ``shifts`` [s] of the suspension channel)."""
         p = self.prob
         p.eff = eff.kernel_array()
         ths = th[None, :] if thetas is None else thetas
@@ -151,11 +175,14 @@ class GapProblem:
                 for m in range(out.shape[0]):
                     ph, ga, _ = apply_sensor_effects(eff, t, out[m, a:b, 0], out[m, a:b, 1], out[m, a:b, 0])
                     out[m, a:b, 0], out[m, a:b, 1] = ph, ga
+        if shifts is not None and self.n_s and np.any(shifts):
+            for m in range(out.shape[0]):
+                out[m] = p._shift(out[m], shifts)
         return out
 
-    def free_residual(self, th, eff, ic) -> np.ndarray:
+    def free_residual(self, th, eff, ic, shifts=None) -> np.ndarray:
         p = self.prob
-        return (p.y - self.free_outputs(th, eff, ic)[0]) * p.w
+        return (p.y - self.free_outputs(th, eff, ic, shifts=shifts)[0]) * p.w
 
     def step_predictions(self, th: np.ndarray, eff: Effects) -> list[np.ndarray]:
         """Per step run, the model's (N, 2) moment increments after the best gain and
@@ -181,25 +208,34 @@ class GapProblem:
 
     def residual(self, x: np.ndarray) -> np.ndarray:
         th, eff, ic = self.split(x)
+        s = self.shifts(x)
         parts = []
         if self.nf:
-            parts.append(self.free_residual(th, eff, ic).ravel())
+            parts.append(self.free_residual(th, eff, ic, s).ravel())
         if self.data.step:
             parts.append(self.step_residual(th, eff).ravel())
+        if self.n_s:
+            parts.append(self.prior_residuals(x))
         return np.concatenate(parts) if parts else np.zeros(0)
+
+    @property
+    def n_data(self) -> int:
+        """Number of data residuals (without the prior rows)."""
+        return (self.prob.y.size if self.nf else 0) + sum(2 * st.win.size for st in self.data.step)
 
     # -- Jacobian: only the parts a parameter touches are recomputed -------------------
     def jac(self, x: np.ndarray, steps: np.ndarray) -> np.ndarray:
         th, eff, ic = self.split(x)
+        s = self.shifts(x)
         nfree = self.prob.y.size if self.nf else 0
-        r_free = self.free_residual(th, eff, ic).ravel() if self.nf else np.zeros(0)
+        r_free = self.free_residual(th, eff, ic, s).ravel() if self.nf else np.zeros(0)
         r_step = self.step_residual(th, eff).ravel()
-        J = np.zeros((nfree + r_step.size, self.n_x))
+        J = np.zeros((nfree + r_step.size + self.n_s, self.n_x))
         if self.nf and self.n_g:
             thetas = np.repeat(th[None, :], self.n_g, axis=0)
             for j, idx in enumerate(self.vary):
                 thetas[j, idx] += steps[j]
-            outs = self.free_outputs(th, eff, ic, thetas)
+            outs = self.free_outputs(th, eff, ic, thetas, shifts=s)
             for j in range(self.n_g):
                 rj = ((self.prob.y - outs[j]) * self.prob.w).ravel()
                 J[:nfree, j] = (rj - r_free) / steps[j]
@@ -207,23 +243,23 @@ class GapProblem:
             if self.data.step and name in ("tau_l", "tau_n"):
                 thp = th.copy()
                 thp[self.vary[j]] += steps[j]
-                J[nfree:, j] = (self.step_residual(thp, eff).ravel() - r_step) / steps[j]
+                J[nfree:nfree + r_step.size, j] = (self.step_residual(thp, eff).ravel() - r_step) / steps[j]
         for k, f in enumerate(self.efields):
             j = self.n_g + k
             xp = x.copy()
             xp[j] += steps[j]
             thp, effp, icp = self.split(xp)
             if self.nf:
-                J[:nfree, j] = (self.free_residual(thp, effp, icp).ravel() - r_free) / steps[j]
+                J[:nfree, j] = (self.free_residual(thp, effp, icp, s).ravel() - r_free) / steps[j]
             if self.data.step:
-                J[nfree:, j] = (self.step_residual(thp, effp).ravel() - r_step) / steps[j]
+                J[nfree:nfree + r_step.size, j] = (self.step_residual(thp, effp).ravel() - r_step) / steps[j]
         if self.nf:
             p = self.prob
             pk = self.pk
             p.eff = eff.kernel_array()
             for r in range(self.nf):
                 a, b = p.offsets[r], p.offsets[r + 1]
-                ra = r_free.reshape(-1, 2)[a:b]
+                ra = r_free.reshape(-1, p.no)[a:b]
                 for k in range(4):
                     j = self.n_g + self.n_e + 4 * r + k
                     icp = ic[r].copy()
@@ -231,11 +267,26 @@ class GapProblem:
                     yr = p.simulate_run(r, th, pk, p.x0_run(r, icp, np.zeros(0)))
                     if eff.sensor_lag > 0.0:
                         ph, ga, _ = apply_sensor_effects(eff, p.t_cat[a:b], yr[:, 0], yr[:, 1], yr[:, 0])
-                        yr = np.column_stack([ph, ga])
+                        yr = yr.copy()
+                        yr[:, 0], yr[:, 1] = ph, ga
+                    if self.n_s and s[r] != 0.0:
+                        dt = float(p.data[r].t[1] - p.data[r].t[0])
+                        yr = yr.copy()
+                        yr[:, p.shift_cols] += s[r] * np.gradient(yr[:, p.shift_cols], dt, axis=0)
                     rr = (p.y[a:b] - yr) * p.w[a:b]
-                    Jr = np.zeros((self.prob.y.shape[0], 2))
+                    Jr = np.zeros((self.prob.y.shape[0], p.no))
                     Jr[a:b] = (rr - ra) / steps[j]
                     J[:nfree, j] = Jr.ravel()
+            if self.n_s:
+                # the shift moves the output by s dy/dt (a fraction of a sample: linear)
+                y0 = self.free_outputs(th, eff, ic)[0]
+                dy = p._time_derivative(y0)
+                for r in range(self.nf):
+                    a, b = p.offsets[r], p.offsets[r + 1]
+                    Jr = np.zeros((self.prob.y.shape[0], p.no))
+                    Jr[a:b, p.shift_cols] = -dy[a:b] * p.w[a:b][:, p.shift_cols]
+                    J[:nfree, self.i_s + r] = Jr.ravel()
+                    J[nfree + r_step.size + r, self.i_s + r] = 1.0 / p.s_prior[r]
         return J
 
 
@@ -246,6 +297,18 @@ class _Sol:
     jac: np.ndarray
     status: int
     nfev: int
+
+
+def _gram(J: np.ndarray, r: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """``J^T J`` and ``J^T r`` of a tall Jacobian without BLAS (einsum's own loops).
+
+    A multi-threaded BLAS on a busy machine spins its threads against the other
+    processes: 0.5 s for a 27000 x 36 Gram matrix on two shared cores, against 0.02 s
+    for the single-threaded loop (measured), which made the matrix products, not the
+    simulator, most of a diagnosis's time."""
+    H = np.einsum("ij,ik->jk", J, J)
+    g = np.einsum("ij,i->j", J, r) if r is not None else None
+    return H, g
 
 
 def _lm(fun, jac, x0, lo, hi, scale, max_iter: int) -> _Sol:
@@ -264,8 +327,7 @@ def _lm(fun, jac, x0, lo, hi, scale, max_iter: int) -> _Sol:
     J = jac(x)
     for _ in range(max_iter):
         Js = J * scale
-        H = Js.T @ Js
-        g = Js.T @ r
+        H, g = _gram(Js, r)
         d = np.diag(H).copy()
         d[d <= 0] = 1.0
         improved = False
@@ -280,6 +342,7 @@ def _lm(fun, jac, x0, lo, hi, scale, max_iter: int) -> _Sol:
             cn = float(rn @ rn)
             if np.isfinite(cn) and cn < cost:
                 rel = (cost - cn) / max(cost, 1e-300)
+                gain = cost - cn
                 x, r, cost = xn, rn, cn
                 mu = max(mu / 3.0, 1e-9)
                 improved = True
@@ -288,10 +351,13 @@ def _lm(fun, jac, x0, lo, hi, scale, max_iter: int) -> _Sol:
         if not improved:
             status = 2  # no downhill step left: at a minimum (to the model's resolution)
             break
-        J = jac(x)
-        if rel < 1e-7:
+        if rel < 1e-7 or gain < 0.05:
+            # converged to what matters here: the residuals are in noise units, so the
+            # cost is a chi-square, and a step that lowers it by less than 0.05 moves no
+            # score of the diagnosis (its thresholds are tens of units)
             status = 1
             break
+        J = jac(x)
     return _Sol(x=x, fun=r, jac=J, status=status, nfev=nfev)
 
 
@@ -307,7 +373,8 @@ def _vary_for(data: GapData) -> tuple[str, ...]:
 def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, effect: str | None = None,
           ics: Mapping[str, Any] | None = None, start: Mapping[str, float] | None = None,
           max_nfev: int = 20, vary: Sequence[str] | None = None, fix_globals: bool = False,
-          horizons: Sequence[float] = (1.0,)) -> RefitResult:
+          horizons: Sequence[float] = (1.0,), shifts: Mapping[str, float] | None = None,
+          clock_offsets: bool = True) -> RefitResult:
     """Refit the base model (``effect=None``) or the base model plus ``effect`` to ``data``.
 
     Parameters
@@ -332,6 +399,11 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
     fix_globals : bool
         Hold the globals and the effect (only the initial conditions are fitted): the
         held-out evaluation of a model fitted elsewhere.
+    shifts : mapping, optional
+        run_id -> starting clock offset of the suspension channel [s] (default 0).
+    clock_offsets : bool
+        Fit the per-run clock offset of the suspension channel (gamma) with its prior
+        (see the module doc; default True).
     horizons : sequence of float
         Fractions of each free run fitted in turn (as in the free fit: divergent motion
         makes the output-error cost multimodal, the first part of a run keeps the start
@@ -340,22 +412,23 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
     horizons = tuple(h for h in horizons if h < 1.0) + (1.0,)
     if len(horizons) > 1 and data.free:
         x_ics = dict(ics or {})
+        x_s = dict(shifts or {})
         vals = dict(start or {})
         th = base
         for h in horizons[:-1]:
             head = GapData(tuple(d.head(h) for d in data.free), data.step, data.free_noise)
             r = refit(head, tables, th, effect, ics=x_ics, start=vals or None, max_nfev=max_nfev, vary=vary,
-                      fix_globals=fix_globals)
-            th, x_ics, vals = r.theta, dict(r.ics), dict(r.values)
+                      fix_globals=fix_globals, shifts=x_s, clock_offsets=clock_offsets)
+            th, x_ics, vals, x_s = r.theta, dict(r.ics), dict(r.values), dict(r.shifts)
         return refit(data, tables, th, effect, ics=x_ics, start=vals or None, max_nfev=max_nfev, vary=vary,
-                     fix_globals=fix_globals)
+                     fix_globals=fix_globals, shifts=x_s, clock_offsets=clock_offsets)
     theta = pack_params(base) if isinstance(base, ModelParams) else np.asarray(base, float)
     vary = () if fix_globals else tuple(vary if vary is not None else _vary_for(data))
     efields = effect_fields(effect)
     evals = dict(effect_start(effect) if effect else {})
     evals.update(start or {})
     prob = GapProblem(data, tables, theta, None if fix_globals else effect, vary,
-                      effect_values=evals if fix_globals else None)
+                      effect_values=evals if fix_globals else None, clock_offsets=clock_offsets)
     P = default_parameters(ModelParams(**{n: float(v) for n, v in zip(PACKED_NAMES, theta)}))
     lo = [P[n].min for n in vary]
     hi = [P[n].max for n in vary]
@@ -378,24 +451,34 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
         hi += [np.inf] * 4
         scale += list(_NUISANCE_SCALE)
         steps += list(_IC_STEPS)
+    for r in range(prob.n_s):
+        sp = float(prob.prob.s_prior[r])
+        # within 20 prior sigma (the prior holds it far closer): a bound keeps a bad
+        # first step from moving the output by more than the linear shift can describe
+        x0.append(float(np.clip((shifts or {}).get(data.free[r].run_id, 0.0), -20 * sp, 20 * sp)))
+        lo.append(-20 * sp)
+        hi.append(20 * sp)
+        scale.append(sp)
+        steps.append(0.1 * sp)  # unused: the shift's Jacobian column is analytic
     lo, hi, scale, steps = (np.asarray(a, float) for a in (lo, hi, scale, steps))
     x0 = np.clip(np.asarray(x0, float), lo + 1e-9 * scale, hi - 1e-9 * scale)
     # one-sided steps must stay inside the bounds
     steps = np.where(x0 + steps > hi, -steps, steps)
     if prob.n_x == 0:
         r = prob.residual(x0)
-        return RefitResult(effect, theta, {f: evals[f] for f in efields}, {}, float(r @ r), int(r.size), 0,
+        return RefitResult(effect, theta, {f: evals[f] for f in efields}, {}, float(r @ r), int(prob.n_data), 0,
                            np.zeros((0, 0)), True, 0)
     sol = _lm(prob.residual, lambda v: prob.jac(v, np.where(v + steps > hi, -np.abs(steps), np.abs(steps))),
               x0, lo, hi, scale, max_nfev)
     x = sol.x
     th, eff, ic = prob.split(x)
+    sh = prob.shifts(x)
     r = sol.fun
     cov_e = np.zeros((len(efields), len(efields)))
     if efields and not fix_globals:
         J = sol.jac
         try:
-            C = np.linalg.pinv(J.T @ J)
+            C = np.linalg.pinv(_gram(J)[0])
             ie = np.arange(prob.n_g, prob.n_g + prob.n_e)
             cov_e = C[np.ix_(ie, ie)]
         except np.linalg.LinAlgError:
@@ -404,8 +487,9 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
     return RefitResult(
         effect=effect, theta=th, values=values,
         ics={d.run_id: ic[i].copy() for i, d in enumerate(data.free)},
-        chi2=float(r @ r), n=int(r.size), n_params=int(prob.n_x), cov_effect=cov_e,
+        chi2=float(r @ r), n=int(prob.n_data), n_params=int(prob.n_x), cov_effect=cov_e,
         converged=bool(sol.status > 0), nfev=int(sol.nfev),
+        shifts={d.run_id: float(sh[i]) for i, d in enumerate(data.free) if i < sh.size},
     )
 
 
@@ -418,7 +502,8 @@ def residuals_by_run(data: GapData, tables: StaticTables, fit: RefitResult) -> d
     out: dict[str, np.ndarray] = {}
     if data.free:
         ic = np.vstack([fit.ics.get(d.run_id, d.x0) for d in data.free])
-        R = prob.free_residual(fit.theta, eff, ic)
+        sh = np.array([float(fit.shifts.get(d.run_id, 0.0)) for d in data.free]) if prob.n_s else None
+        R = prob.free_residual(fit.theta, eff, ic, sh)
         for r, d in enumerate(data.free):
             out[d.run_id] = R[prob.prob.offsets[r]: prob.prob.offsets[r + 1]]
     if data.step:

@@ -144,9 +144,9 @@ def localise(data: GapData, residuals: Mapping[str, np.ndarray], *, min_ratio: f
     alpha : float
         Family-wise significance level (Bonferroni over the regions).
     """
-    infl_free = [1.0, 1.0]
+    infl_free = [1.0] * len(FREE_CHANNELS)
     if data.free_noise:
-        for c in range(2):
+        for c in range(len(FREE_CHANNELS)):
             vals = [inflation(nz[:, c]) for nz in data.free_noise if len(nz) >= 50]
             infl_free[c] = float(np.median(vals)) if vals else 1.0
     infl_step = [1.0, 1.0]

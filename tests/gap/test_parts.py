@@ -12,7 +12,7 @@ import ftbsysid
 from ftbsysid.datasets import BadSpec, CampaignSpec, load_truth
 from ftbsysid.gap import candidates as cand
 from ftbsysid.gap.candidates import p_value
-from ftbsysid.gap.data import gap_data, inflation
+from ftbsysid.gap.data import FREE_CHANNELS, gap_data, inflation
 from ftbsysid.gap.residuals import localise
 from ftbsysid.gap.sindy import sparse_hint
 from ftbsysid.model import StaticTables
@@ -42,7 +42,8 @@ def test_untestable_effects_are_named_with_the_reason(null_data):
 def test_localise_finds_an_injected_residual_where_it_was_put(null_data):
     data, _ = null_data
     rng = np.random.default_rng(0)
-    res = {rid: rng.standard_normal((d.t.size, 2)) for rid, d in ((d.run_id, d) for d in data.free)}
+    nf = len(FREE_CHANNELS)  # phi, gamma, M_gamma_free
+    res = {rid: rng.standard_normal((d.t.size, nf)) for rid, d in ((d.run_id, d) for d in data.free)}
     res.update({s.run_id: rng.standard_normal((s.win.size, 2)) for s in data.step})
     found, _ = localise(data, res)
     assert not any(f.significant for f in found)  # white unit noise: nothing
@@ -66,7 +67,7 @@ def test_sparse_hint_recovers_a_friction_like_term(null_data):
         dt = d.t[1] - d.t[0]
         acc = -0.8 * np.tanh(d.eq["gamma_d"] / 0.02)  # missing gamma_dd [rad/s^2]
         e = np.cumsum(np.cumsum(acc) * dt) * dt
-        r = np.zeros((d.t.size, 2))
+        r = np.zeros((d.t.size, len(FREE_CHANNELS)))
         r[:, 1] = e / d.sigma[1]
         res[d.run_id] = r
     for s in data.step:

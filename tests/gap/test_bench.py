@@ -1,0 +1,108 @@
+"""`ftbsysid gap-bench` on a CI subset: the null case, one seed.
+
+The bench makes each campaign itself (the effect's magnitude drawn within its realistic
+range), gives the diagnosis the base model without the effect and checks the verdict
+against what it injected: the test fails if the diagnosis names an effect in a campaign
+without one. A named effect (cancellation_gravity: named, localised, the gap closed) is
+tests/gap/test_diagnose.py's, on the same diagnosis without the bench around it (the
+bench's own run of it took 5 min in CI, twice that test). The full table (every effect,
+seeds, pairs) is in the README.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from ftbsysid.gap.bench import (
+    NOT_INJECTED,
+    BenchError,
+    bench_tasks,
+    draw_magnitudes,
+    run_bench,
+)
+from ftbsysid.model.effects import EFFECTS
+
+
+def _bench(tmp_path, *args):
+    from ftbsysid.cli import app
+
+    out = tmp_path / "bench.json"
+    r = CliRunner().invoke(app, ["gap-bench", *args, "--seeds", "1", "--json", str(out), "--out",
+                                 str(tmp_path / "campaigns"), "-q"])
+    return r, (json.loads(out.read_text()) if out.exists() else None)
+
+
+def test_null_case_claims_no_effect(tmp_path):
+    r, doc = _bench(tmp_path, "--effects", "none")
+    assert doc is not None, r.output
+    (case,) = doc["cases"]
+    assert case["injected"] == [] and case["error"] is None
+    assert case["diagnosed"] == "none", case
+    assert case["top_channel"] is None  # no region above the noise
+    assert doc["summary"]["null_none"] == 1 and doc["summary"]["passed"]
+    assert r.exit_code == 0
+
+
+def test_draws_are_within_the_ranges_and_reproducible(tmp_path):
+    rng = np.random.default_rng(0)
+    for name, spec in EFFECTS.items():
+        vals = draw_magnitudes([name], rng)
+        for f, lo, hi in spec.ranges:
+            assert lo <= vals[f] <= hi
+    a = [t.values for t in bench_tasks(["aero_hysteresis", "sensor_lag"], 2, out=tmp_path / "a")]
+    b = [t.values for t in bench_tasks(["aero_hysteresis", "sensor_lag"], 2, out=tmp_path / "b")]
+    # tasks seed by seed: none, aero_hysteresis, sensor_lag, then again with seed 1
+    assert a == b and a[1] != a[4] and set(a[1]) == set(a[4])  # same seeds, same draws; not across seeds
+    assert set(NOT_INJECTED) <= set(EFFECTS)
+
+
+def test_bad_options_are_one_line_errors(tmp_path):
+    from ftbsysid.cli import app
+
+    r = CliRunner().invoke(app, ["gap-bench", "--effects", "bogus_effect", "--seeds", "1"])
+    assert r.exit_code == 2 and "bogus_effect" in r.output and "Traceback" not in r.output
+    foreign = tmp_path / "day1"
+    foreign.mkdir()
+    (foreign / "run_0001.h5").write_bytes(b"not mine")
+    r = CliRunner().invoke(app, ["gap-bench", "--effects", "none", "--seeds", "1", "--out", str(foreign)])
+    assert r.exit_code == 2 and "--out" in r.output and (foreign / "run_0001.h5").read_bytes() == b"not mine"
+    r = CliRunner().invoke(app, ["gap-bench", "--base", "guess", "--seeds", "1"])
+    assert r.exit_code == 2 and "--base" in r.output
+    with pytest.raises(BenchError):
+        run_bench(["none"], 0)
+
+
+def test_generator_applies_the_sensor_effects(tmp_path):
+    """The potentiometers lag and the accelerometers scale as the truth says; the physics
+    (balance loads, motor torque) stays the same."""
+    import ftbsysid
+    from ftbsysid.datasets import CampaignSpec, make_campaign
+
+    plan = {"phi_sweep_deg": [0], "gamma_sweep_deg": [], "grid_phi_deg": [], "grid_gamma_deg": [],
+            "phi_sweep_cmu": [0.0], "gamma_sweep_cmu": [], "cmu_sweep": [], "cmu_sweep_phi_deg": [],
+            "grid_cmu": [], "step_cmu": [], "n_free": 1, "hold_s": 0.3, "move_s": 0.3}
+    runs = {}
+    for name, eff in (("off", {}), ("on", {"sensor_lag": 0.005, "accel_scale": 0.05})):
+        make_campaign(tmp_path / name, seed=3, spec=CampaignSpec.from_dict({"plan": plan, "effects": eff}),
+                      truth_series=False)
+        runs[name] = ftbsysid.load_campaign(tmp_path / name).free[0]
+    a, b = (runs[k].free_segment() for k in ("off", "on"))
+    n = min(len(a), len(b))
+    phi_a, phi_b = a["phi"].to_numpy()[:n], b["phi"].to_numpy()[:n]
+    t = a["t"].to_numpy()[:n]
+    # a 5 ms lag: the reading trails the true attitude by about lag * rate
+    rate = np.gradient(phi_a, t)
+    fast = np.abs(rate) > 0.5
+    assert fast.sum() > 20
+    lag = np.median((phi_a[fast] - phi_b[fast]) / rate[fast])
+    assert 0.003 < lag < 0.007, lag
+    # the accelerometers read 5 % more
+    ga, gb = a["gamma_dd"].to_numpy()[:n], b["gamma_dd"].to_numpy()[:n]
+    big = np.abs(ga) > 5 * np.std(ga[:50]) + 1.0
+    if big.sum() > 20:
+        assert 1.02 < np.median(gb[big] / ga[big]) < 1.08
+    np.testing.assert_allclose(a["motor_torque"].to_numpy()[:50], b["motor_torque"].to_numpy()[:50])
