@@ -69,6 +69,21 @@ def _run(fn: Callable[[], T]) -> T:
         raise
 
 
+def _connected(ex: Any, workers: int, scheduler: Optional[str]) -> bool:
+    """Start (or reach) the executor's Dask cluster; False, with a one-line error, when it
+    cannot. A serial executor needs nothing."""
+    if ex.serial:
+        return True
+    try:
+        ex.client()
+    except (OSError, ValueError) as e:
+        where = f"--scheduler {scheduler}: cannot reach the Dask scheduler" if scheduler else \
+            f"--workers {workers}: cannot start local workers"
+        typer.echo(f"error: {where} ({_one_line(str(e))})", err=True)
+        return False
+    return True
+
+
 def _one_line(s: str) -> str:
     from ftbsysid._util import safe_text
 
@@ -266,14 +281,8 @@ def fit_free(
         from ftbsysid.parallel import Executor
 
         with Executor(workers, scheduler, progress=False if quiet else None, label="bootstrap") as ex:
-            if bootstrap and not ex.serial:
-                try:
-                    ex.client()
-                except (OSError, ValueError) as e:
-                    where = f"--scheduler {scheduler}: cannot reach the Dask scheduler" if scheduler else \
-                        f"--workers {workers}: cannot start local workers"
-                    typer.echo(f"error: {where} ({_one_line(str(e))})", err=True)
-                    return EXIT_BAD_INPUT
+            if bootstrap and not _connected(ex, workers, scheduler):
+                return EXIT_BAD_INPUT
             est = FreeFit(outputs=[o.strip() for o in outputs.split(",") if o.strip()], refine_static=refine_static,
                           bootstrap=bootstrap, seed=seed, starts=starts, executor=ex)
             # the bootstrap shows its own bar (one live display at a time)
@@ -486,14 +495,8 @@ def gap_bench(
         if out is not None:
             prepare_out(out)
         with Executor(workers, scheduler, progress=False if quiet else None, label="gap bench") as ex:
-            if not ex.serial:
-                try:
-                    ex.client()
-                except (OSError, ValueError) as e:
-                    where = f"--scheduler {scheduler}: cannot reach the Dask scheduler" if scheduler else \
-                        f"--workers {workers}: cannot start local workers"
-                    typer.echo(f"error: {where} ({_one_line(str(e))})", err=True)
-                    return EXIT_BAD_INPUT
+            if not _connected(ex, workers, scheduler):
+                return EXIT_BAD_INPUT
             shown = [0]
 
             def progress(part: Any) -> None:

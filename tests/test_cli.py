@@ -111,3 +111,15 @@ def test_fit_step_without_step_runs(tmp_path, small_campaign):
             shutil.copy(run["path"], camp)
     r = runner.invoke(app, ["fit-step", str(camp)])
     assert r.exit_code == EXIT_BAD_INPUT and "no step runs" in r.output
+
+
+def test_unreachable_scheduler_is_a_one_line_error(tmp_path):
+    """Both commands that start Dask work say which option failed, exit 2, and write nothing
+    (nothing listens on port 1)."""
+    out = tmp_path / "bench.json"
+    r = runner.invoke(app, ["gap-bench", "--effects", "none", "--seeds", "1", "--scheduler", "tcp://127.0.0.1:1",
+                            "--json", str(out), "-q"])
+    assert r.exit_code == EXIT_BAD_INPUT, r.output
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "--scheduler tcp://127.0.0.1:1" in lines[0] and "Traceback" not in r.output
+    assert not out.exists()
