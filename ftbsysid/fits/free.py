@@ -871,14 +871,14 @@ class FreeFit:
                 # value): the informed ones are pinned thousands of times below their prior
                 z_scale = 1.0 / np.maximum(1.0, np.asarray(lis_info["singular_values"][:n_z], float))
                 prob = _Problem(data, tables, theta, vary, self.outputs, modes, n_z, eff, self.clock_offsets)
-                lo = lo[: len(names) + _NX * len(data)] + [-np.inf] * (n_z + n_s)
-                hi = hi[: len(names) + _NX * len(data)] + [np.inf] * (n_z + n_s)
                 k_g = len(names) + _NX * len(data)
+                lo = lo[:k_g] + [-np.inf] * (n_z + n_s)
+                hi = hi[:k_g] + [np.inf] * (n_z + n_s)
                 scale = np.concatenate([scale[:k_g], z_scale, np.full(n_s, 1e-4)])
                 steps = np.concatenate([steps[:k_g], 1e-2 * z_scale, np.full(n_s, 1e-6)])
-                # a warm start; along the flat valleys of 80-odd table directions LM can
-                # crawl for hundreds of steps at a relative cost change of 1e-10, far
-                # below a tenth of a unit of chi-square, so stop there
+                # a warm start (7 iterations on the seed where unit scales took 290 and
+                # did not converge); a relative cost change of LIS_FTOL is far below a
+                # tenth of a unit of chi-square, so LM need not crawl on past it
                 sol = _solve(prob, x_rot, steps, lo, hi, scale, 2 * self.max_nfev, ftol=LIS_FTOL)
                 nfev += int(sol.njev or 0)
                 lis_info["refit_iterations"] = int(sol.njev or 0)

@@ -16,6 +16,7 @@ from ftbsysid.uncertainty.colored import (
     _toeplitz_sandwich,
     ar_autocovariance,
     autocorrelation,
+    choose_max_lag,
     cramer_rao,
 )
 
@@ -52,8 +53,6 @@ def test_ar_autocovariance_of_an_ar1_keeps_its_long_run_variance():
         R, order = ar_autocovariance(x)
         assert order >= 1
         lr.append((R[0, 0, 0] + 2 * R[1:, 0, 0].sum()) / R[0, 0, 0])
-        from ftbsysid.uncertainty.colored import choose_max_lag
-
         L = choose_max_lag(x)
         Rb = autocorrelation(x, L)[:, 0, 0] * (1 - np.arange(L + 1) / (L + 1))
         lr_bart.append((Rb[0] + 2 * Rb[1:].sum()) / Rb[0])
