@@ -473,6 +473,8 @@ def gap_bench(
     pair: list[str] | None = typer.Option(None, "--pair", metavar="A+B", help="A two-effect campaign (repeatable; implies --pairs)."),
     pair_seeds: int | None = typer.Option(None, "--pair-seeds", help="Seeds of the two-effect campaigns (default --seeds)."),
     null: bool = typer.Option(True, "--null/--no-null", help="Include the null campaigns (no effect)."),
+    second_round: bool = typer.Option(True, "--second-round/--no-second-round",
+                                      help="The diagnosis's second round (adds 'also'; off halves the time)."),
     workers: int = typer.Option(1, "--workers", min=1, help="Campaigns run at once on local worker processes."),
     scheduler: str | None = typer.Option(None, "--scheduler", metavar="ADDRESS", help="Run the campaigns on a Dask cluster."),
     json_out: Path | None = typer.Option(None, "--json", help="Write the cases, confusion matrix and summary as JSON."),
@@ -509,7 +511,8 @@ def gap_bench(
                     _write_json(json_out, part.to_dict())
 
             res = run_bench(names, seeds, base=base, pairs=pair_list, null=null, out=out, map=ex,
-                            pair_seeds=pair_seeds, chunk=2 * max(1, workers), progress=progress)
+                            pair_seeds=pair_seeds, chunk=2 * max(1, workers), progress=progress,
+                            second_round=second_round)
         if not quiet:
             typer.echo(res.report())
         if json_out is not None:

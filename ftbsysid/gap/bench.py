@@ -187,6 +187,8 @@ class BenchCase:
     seed : int
     diagnosed : str
         Verdict (an effect name, ``"none"`` or ``"unexplained"``).
+    also : str or None
+        The second round's effect (``verdict["also"]``), if any.
     ties : tuple of str
     ranks : dict
         Injected effect -> its rank among the candidates (1 best), None if the campaign
@@ -221,6 +223,7 @@ class BenchCase:
     values: Mapping[str, float]
     seed: int
     diagnosed: str
+    also: str | None = None
     ties: tuple[str, ...] = ()
     ranks: Mapping[str, int | None] = field(default_factory=dict)
     explains: Mapping[str, bool] = field(default_factory=dict)
@@ -246,7 +249,7 @@ class BenchCase:
 
         return jsonable({
             "injected": list(self.injected), "values": dict(self.values), "seed": self.seed,
-            "diagnosed": self.diagnosed, "ties": list(self.ties), "ranks": dict(self.ranks),
+            "diagnosed": self.diagnosed, "also": self.also, "ties": list(self.ties), "ranks": dict(self.ranks),
             "explains": dict(self.explains), "untestable": list(self.untestable),
             "top_channel": self.top_channel, "top_region": self.top_region, "top_key": self.top_key,
             "localised": self.localised, "gap_closed": dict(self.gap_closed),
@@ -357,7 +360,7 @@ class BenchResult:
         top = f"{c.top_channel} {c.top_region}" if c.top_channel else "no significant finding"
         mark = "ok  " if _correct(c) else "MISS"
         return [f"  {mark} {c.label:42s} seed {c.seed}  -> {c.diagnosed:26s} "
-                f"{('ties ' + ','.join(c.ties)) if c.ties else ''}".rstrip(),
+                f"{('also ' + c.also + ' ') if c.also else ''}{('ties ' + ','.join(c.ties)) if c.ties else ''}".rstrip(),
                 f"        [{vals}]  rank {rk or '-'}; {top}{' (localised)' if c.localised else ' (NOT localised)'}"
                 f"; closed {gc or '-'}; {c.seconds:.0f} s" + (f"; error: {c.error}" if c.error else "")]
 
@@ -432,6 +435,7 @@ class CaseTask:
     folder: str
     base: str
     plan: Mapping[str, Any]
+    second_round: bool = True
 
 
 def _localised(injected: Sequence[str], top: Any) -> bool:
@@ -460,9 +464,9 @@ def run_case(task: CaseTask) -> BenchCase:
         camp = ftbsysid.load_campaign(folder)
         if task.base == "truth":
             tr = load_truth(folder)
-            res = GapDiagnosis().fit(camp, base=tr.spec.model, tables=tr.tables())
+            res = GapDiagnosis(second_round=task.second_round).fit(camp, base=tr.spec.model, tables=tr.tables())
         else:
-            res = GapDiagnosis().fit(camp)
+            res = GapDiagnosis(second_round=task.second_round).fit(camp)
     except (ValueError, RuntimeError, FloatingPointError, np.linalg.LinAlgError) as e:
         return BenchCase(task.injected, dict(task.values), task.seed, "error", seconds=time.perf_counter() - t0,
                          error=f"{type(e).__name__}: {e}")
@@ -477,6 +481,7 @@ def run_case(task: CaseTask) -> BenchCase:
     first = by_name.get(task.injected[0]) if task.injected else None
     return BenchCase(
         injected=task.injected, values=dict(task.values), seed=task.seed, diagnosed=str(res.verdict["effect"]),
+        also=res.verdict.get("also"),
         ties=tuple(res.verdict.get("ties", ())), ranks=ranks,
         explains={e: bool(by_name[e].qualifies) for e in task.injected if e in by_name},
         untestable=tuple(e for e in task.injected if e in res.untestable),
@@ -493,7 +498,8 @@ def run_case(task: CaseTask) -> BenchCase:
 
 def bench_tasks(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str = "truth",
                 pairs: bool | Sequence[tuple[str, str]] = False, null: bool = True, out: str | Path | None = None,
-                min_fraction: float = 0.3, pair_seeds: int | None = None) -> list[CaseTask]:
+                min_fraction: float = 0.3, pair_seeds: int | None = None,
+                second_round: bool = True) -> list[CaseTask]:
     """The campaigns of a bench (see :func:`run_bench` for the parameters)."""
     if base not in ("truth", "identify"):
         raise BenchError(f"--base must be truth or identify, got {base!r}")
@@ -520,10 +526,10 @@ def bench_tasks(effects: Sequence[str] | None = None, seeds: int = 3, *, base: s
     # seed by seed (every case once before any twice): a bench cut short still covers all
     for seed in range(int(seeds)):
         for inj in cases:
-            tasks.append(_task(inj, seed, root, base, plan, min_fraction))
+            tasks.append(_task(inj, seed, root, base, plan, min_fraction, second_round))
     for p in pair_list:
         for seed in range(int(pair_seeds if pair_seeds is not None else seeds)):
-            tasks.append(_task(tuple(p), seed, root, base, plan, min_fraction))
+            tasks.append(_task(tuple(p), seed, root, base, plan, min_fraction, second_round))
     return tasks
 
 
@@ -536,18 +542,18 @@ def _names(effects: Sequence[str] | None) -> list[str]:
 
 
 def _task(inj: tuple[str, ...], seed: int, root: Path, base: str, plan: Mapping[str, Any],
-          min_fraction: float) -> CaseTask:
+          min_fraction: float, second_round: bool = True) -> CaseTask:
     label = "+".join(inj) if inj else "none"
     rng = np.random.default_rng([seed, zlib.crc32(label.encode())])
     values = draw_magnitudes(inj, rng, min_fraction)
-    return CaseTask(inj, values, seed, str(root / f"{label}_{seed}"), base, plan)
+    return CaseTask(inj, values, seed, str(root / f"{label}_{seed}"), base, plan, second_round)
 
 
 def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str = "truth",
               pairs: bool | Sequence[tuple[str, str]] = False, null: bool = True, out: str | Path | None = None,
               map: Callable[..., Iterable[Any]] = map, min_fraction: float = 0.3, pair_seeds: int | None = None,
               keep: bool | None = None, chunk: int | None = None,
-              progress: Callable[[BenchResult], None] | None = None) -> BenchResult:
+              progress: Callable[[BenchResult], None] | None = None, second_round: bool = True) -> BenchResult:
     """Run the blind bench.
 
     Parameters
@@ -579,6 +585,10 @@ def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str
         Campaigns handed to ``map`` at a time (default: all at once); with ``progress``,
         called with the partial result after each chunk (a long bench shows, and can
         save, what it has so far).
+    second_round : bool
+        The diagnosis's second round (``GapSettings.second_round``). It never changes the
+        first verdict, the ranks' first place or the shrink figures, only adds
+        ``also``: a bench of single effects may leave it off for half the time.
 
     Raises
     ------
@@ -587,9 +597,10 @@ def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str
     """
     tmp = out is None
     tasks = bench_tasks(effects, seeds, base=base, pairs=pairs, null=null, out=out, min_fraction=min_fraction,
-                        pair_seeds=pair_seeds)
+                        pair_seeds=pair_seeds, second_round=second_round)
     names = _names(effects)
     settings = {"effects": names, "seeds": int(seeds), "base": base, "min_fraction": min_fraction,
+                "second_round": bool(second_round),
                 "pairs": [list(t.injected) for t in tasks if len(t.injected) > 1], "plan": bench_plan()}
     skipped = {k: v for k, v in NOT_INJECTED.items() if k not in names}
     step = int(chunk) if chunk else max(len(tasks), 1)

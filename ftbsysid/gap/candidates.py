@@ -7,10 +7,13 @@ independent tasks, ``(candidate, fold)``, run by a plain ``map`` callable (built
 ``map`` by default; a Dask client's ``map`` + ``gather`` fits the same slot):
 
 1. full fits: the base model and every testable candidate on all runs (warm-started
-   from the base model);
+   from the base refit, a small and a typical magnitude; and from the base model as
+   given, at the best point of a coarse scan of the magnitude; the lowest cost kept);
 2. fold fits: the same on the training runs of each fold (warm-started from the full
    fit of that candidate), then on every withheld run only its initial conditions are
-   fitted with the model held, and its residual is kept.
+   fitted with the model held, and its residual is kept. The folds are by run,
+   stratified by blowing level (:func:`folds`); a candidate whose full fit found nothing
+   better than the base is the base, and gets the base's held-out residuals.
 
 Scores (all in units of the noise floor, so the cost is a chi-square):
 
@@ -36,7 +39,7 @@ import numpy as np
 from scipy import stats
 
 from ftbsysid.gap.data import GapData
-from ftbsysid.gap.refit import RefitResult, effect_fields, refit, residuals_by_run
+from ftbsysid.gap.refit import RefitResult, effect_fields, refit, residuals_by_run, scan_start
 from ftbsysid.model import StaticTables
 from ftbsysid.model.effects import Effects
 
@@ -100,6 +103,9 @@ class Task:
     starts: tuple[Mapping[str, float], ...] = ()  # several starting values of the effect (lowest wins)
     horizons: tuple[float, ...] = (1.0,)
     warm_shifts: Mapping[str, float] = field(default_factory=dict)  # run_id -> clock offset [s]
+    scan: bool = False  # one more start: the best point of a coarse scan (refit.scan_start)
+    given_theta: np.ndarray | None = None  # the base model as given (not refitted): where the scanned start begins
+    fixed: Mapping[str, float] = field(default_factory=dict)  # other effects' fields held (second round)
 
 
 @dataclass(frozen=True)
@@ -113,14 +119,32 @@ def run_task(task: Task, data: GapData, tables: StaticTables) -> TaskResult:
     """Do one task (pure function of its arguments: safe to ship to a worker)."""
     train = data.subset(task.train)
     fit = None
-    for i, start in enumerate(task.starts or (task.warm_values,)):
+    starts = [(task.warm_theta, st) for st in (task.starts or (task.warm_values,))]
+    if task.scan and task.effect is not None:
+        # one more start, in the basin a coarse scan over the realistic range picks (the
+        # model held): a large effect moves the motion so much that a local refit from a
+        # small or a typical start can end in a wrong basin (seen: a Coulomb torque of 4
+        # typical values fitted to 0, a long hysteresis called unexplained). It begins at
+        # the base model as given, not at its refit: a base refitted without the effect
+        # compensates for it, at times far from any physical value (seen: C_pd of the
+        # opposite sign and tau_phi 29 times the given one against a Coulomb torque in
+        # the roll bearing), and from there no path downhill leads to the effect (chi2
+        # 116000 against 26000 from the given base, n = 25755). An extra start, not a
+        # replacement: with the initial conditions held at a base far off the scan's pick
+        # can be wrong where the typical start finds the effect (seen: a residual gravity
+        # of 0.05 N m, scan pick 0.2, base chi2 5e4 times the noise).
+        given = task.given_theta if task.given_theta is not None else task.warm_theta
+        best, _c = scan_start(train, tables, given, task.effect, task.warm_ics, task.warm_shifts, fixed=task.fixed)
+        if any(v != 0.0 for v in best.values()):
+            starts.append((given, best))
+    for i, (th0, start) in enumerate(starts):
         # the first start is a plain warm start (a small effect on top of a fitted base);
         # the others go through the horizons (an effect that changes the motion a lot:
         # fit the first part of each run first). Horizons on the first start would move a
         # base fitted on whole runs off its optimum for nothing.
         hz = task.horizons if (i > 0 or not task.starts) else (1.0,)
-        f = refit(train, tables, task.warm_theta, task.effect, ics=task.warm_ics, start=start or None,
-                  max_nfev=task.max_nfev, horizons=hz, shifts=task.warm_shifts)
+        f = refit(train, tables, th0, task.effect, ics=task.warm_ics, start=start or None,
+                  max_nfev=task.max_nfev, horizons=hz, shifts=task.warm_shifts, fixed=task.fixed)
         if fit is None or f.chi2 < fit.chi2:
             fit = f
     if task.effect is not None and task.floor is not None and fit.chi2 > task.floor.chi2:
@@ -129,7 +153,7 @@ def run_task(task: Task, data: GapData, tables: StaticTables) -> TaskResult:
         off = {f: 0.0 for f in effect_fields(task.effect)}
         fit = RefitResult(task.effect, task.floor.theta, off, task.floor.ics, task.floor.chi2, task.floor.n,
                           task.floor.n_params + len(off), np.full((len(off), len(off)), np.nan), task.floor.converged,
-                          fit.nfev, task.floor.shifts)
+                          fit.nfev, task.floor.shifts, floored=True, fixed=dict(task.fixed))
     held: dict[str, np.ndarray] = {}
     if task.test:
         test = data.subset(task.test)
@@ -139,7 +163,7 @@ def run_task(task: Task, data: GapData, tables: StaticTables) -> TaskResult:
         # basin, and the held-out score would measure that, not the model (seen as
         # held-out "gains" of 20000 noise units for effects fitted to zero)
         ev = refit(test, tables, fit.theta, task.effect, start=dict(fit.values), fix_globals=True,
-                   max_nfev=10, ics=task.warm_ics, shifts=task.warm_shifts)
+                   max_nfev=10, ics=task.warm_ics, shifts=task.warm_shifts, fixed=task.fixed)
         held = residuals_by_run(test, tables, ev)
     return TaskResult(task, fit, held)
 
@@ -164,8 +188,15 @@ def folds(data: GapData, n_folds: int, holdout: Sequence[str] | None = None) -> 
         return [(tuple(r for r in ids if r not in set(holdout)), test)]
     k = max(2, int(n_folds))
     groups: list[list[str]] = [[] for _ in range(k)]
-    for i, d in enumerate(data.free):
-        groups[i % k].append(d.run_id)
+    # stratified by blowing: dealt round robin after sorting by the run's mean C_mu, so
+    # every fold trains on each blowing level. A plan that alternates blowing off and on
+    # would otherwise put all blowing runs in one fold, and a model fitted on one
+    # condition is scored on extrapolation to the other (seen: a Coulomb torque fitted
+    # on unblown runs predicting the blown ones 10^4 noise units off, and an effect that
+    # depends on C_mu not estimable at all from runs of one constant C_mu)
+    order = sorted(range(len(data.free)), key=lambda i: round(float(np.mean(data.free[i].cmu)), 4))
+    for j, i in enumerate(order):
+        groups[j % k].append(data.free[i].run_id)
     for i, s in enumerate(data.step):
         groups[(i + 1) % k].append(s.run_id)  # offset: a fold is rarely all steps
     out = []

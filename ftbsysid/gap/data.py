@@ -11,7 +11,8 @@ Two kinds of record carry the model's errors:
   table's level at that attitude.
 
 The noise floor comes from the data: the locked record before release (free runs),
-the record before the step (step runs). Never from the generator's settings. For the free
+the record before the step (step runs), pooled over the runs of one blowing level whose
+records agree (:func:`pooled_sigma`). Never from the generator's settings. For the free
 runs it is the standard deviation of the locked record about its linear trend, not the
 free fit's second-difference estimate: the reader's anti-alias boxcar and the resampling
 of the suspension channel onto the acquisition clock colour that channel's noise, and
@@ -166,7 +167,66 @@ def gap_data(campaign: Any, use_steps: bool = True) -> GapData:
                 continue  # a step too small to see cannot show a transient's shape
     if not free and not steps:
         raise GapDataError("the campaign has no free and no usable step runs: nothing to compare the model with")
+    if free:
+        sig = pooled_sigma([d.sigma for d in free], noise, [float(d.cmu[0]) for d in free])
+        free = [replace(d, sigma=sg) for d, sg in zip(free, sig)]
+    if steps:
+        sig = pooled_sigma([s.sigma for s in steps], [s.noise for s in steps], [float(s.cmu[0]) for s in steps])
+        steps = [replace(s, sigma=sg) for s, sg in zip(steps, sig)]
     return GapData(tuple(free), tuple(steps), tuple(noise))
+
+
+def pooled_sigma(sigmas: Sequence[np.ndarray], records: Sequence[np.ndarray], levels: Sequence[float],
+                 alpha: float = 0.01, min_samples: int = 50) -> list[np.ndarray]:
+    """Noise floors pooled over the runs that share one: same blowing level, variances
+    that a Brown-Forsythe (Levene, median) test at ``alpha`` cannot tell apart.
+
+    One run's record before release or before the step has a few hundred samples of
+    coloured noise, so its standard deviation is uncertain by some 3 %, 6 % in the
+    chi-square that every score of the diagnosis is measured against: of the order of
+    a small effect's whole gap (a 20 ms blowing dead time raises the step runs'
+    chi-square by 10 %). The instrument is the same for all runs of a test day, so where
+    the records agree, their pooled variance (``sum (n_i - 1) s_i^2 / sum (n_i - 1)``)
+    is the floor of each; a run whose noise differs keeps its own.
+
+    Parameters
+    ----------
+    sigmas : sequence of ndarray
+        Per run, the (n_channels,) floor from its own record [channel units].
+    records : sequence of ndarray
+        Per run, the (n, n_channels) noise record about its trend [channel units].
+    levels : sequence of float
+        Per run, the blowing level of the record [-] (runs are pooled within a level).
+    alpha : float
+        Level of the homogeneity test [-].
+    min_samples : int
+        Records shorter than this keep their own floor.
+
+    Returns
+    -------
+    list of ndarray
+        The floors, pooled where the test allows.
+    """
+    from scipy import stats
+
+    out = [np.array(s, float).copy() for s in sigmas]
+    groups: dict[float, list[int]] = {}
+    for i, (lv, rec) in enumerate(zip(levels, records)):
+        if len(rec) >= min_samples:
+            groups.setdefault(round(float(lv), 4), []).append(i)
+    for idx in groups.values():
+        if len(idx) < 2:
+            continue
+        for c in range(out[idx[0]].size):
+            xs = [np.asarray(records[i][:, c], float) for i in idx]
+            if any(np.std(x) <= 0 for x in xs) or stats.levene(*xs, center="median").pvalue < alpha:
+                continue
+            dof = np.array([x.size - 1 for x in xs], float)
+            var = np.array([out[i][c] ** 2 for i in idx])
+            pooled = math.sqrt(float(np.sum(dof * var) / np.sum(dof)))
+            for i in idx:
+                out[i][c] = pooled
+    return out
 
 
 def inflation(x: np.ndarray, max_lag: int = 50) -> float:

@@ -20,6 +20,10 @@ withheld runs (:mod:`ftbsysid.gap.candidates`) and gives a verdict:
 * ``"unexplained"``: a gap is there but no candidate explains it; the sparse regression
   (:mod:`ftbsysid.gap.sindy`) hints at the missing term.
 
+After a winner, a second round refits the other candidates on top of it (its fields held)
+and scores them against its held-out residuals with the same tests: one that passes is
+named too (``verdict["also"]``), so a campaign with two effects gets both.
+
 Two candidates tie when the runner-up also explains the gap and its held-out gain is
 within noise of the winner's (a paired test on the same held-out samples, ``tie_z``) or
 within ``tie_tolerance`` of the gap the winner leaves.
@@ -92,6 +96,10 @@ class GapSettings:
         held-out chi-squares (``2 sqrt(c sum (r_a - r_b)^2)``, c the noise colour) [-].
     use_steps : bool
         Include the step runs (moment increments).
+    second_round : bool
+        After a winner, refit the other candidates on top of it (its fields held) and
+        name the best that explains the rest (``verdict["also"]``; see
+        :meth:`GapDiagnosis._second_round`). Doubles the cost of a named diagnosis.
     horizons : tuple of float
         Fractions of each free run fitted in turn by the full refits.
     """
@@ -109,6 +117,7 @@ class GapSettings:
     tie_tolerance: float = 0.1
     tie_z: float = 3.0
     use_steps: bool = True
+    second_round: bool = True
     horizons: tuple[float, ...] = (0.4, 1.0)
 
     def __post_init__(self) -> None:
@@ -145,7 +154,12 @@ class GapResult:
     base : dict
         The refitted base model's parameters and held-out chi-square.
     augmented : dict or None
-        The winner's model as a fit document (``ftbsysid.fit/1``).
+        The winner's model as a fit document (``ftbsysid.fit/1``), with the second
+        round's effect when there is one.
+    second_round : dict or None
+        The second round (``given``: the winner; ``findings_left``: the regions still
+        above the noise under it; ``candidates``: the others scored on top of it;
+        ``effect``: the one that explains the rest, or None), when it ran.
     figures : dict
         name -> PNG bytes (before/after), filled by :meth:`figures_png`.
     """
@@ -161,6 +175,7 @@ class GapResult:
     augmented: Mapping[str, Any] | None
     settings: Mapping[str, Any] = field(default_factory=dict)
     curves: Mapping[str, Any] = field(default_factory=dict, repr=False)
+    second_round: Mapping[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         from ftbsysid._util import jsonable
@@ -176,6 +191,7 @@ class GapResult:
             "sindy": self.sindy,
             "base": dict(self.base),
             "augmented_fit": self.augmented,
+            "second_round": self.second_round,
             "settings": dict(self.settings),
             # figures are drawn on demand (figures_png, the --report page): their names here
             "figures": ["heldout_residuals"] if self.curves else [],
@@ -184,7 +200,8 @@ class GapResult:
     def report(self) -> str:
         """Plain-text summary: verdict, top findings, ranking, untestable effects."""
         v = self.verdict
-        lines = [f"verdict: {v['effect']}" + (f"  (ties with {', '.join(v['ties'])})" if v.get("ties") else ""),
+        lines = [f"verdict: {v['effect']}" + (f"  (ties with {', '.join(v['ties'])})" if v.get("ties") else "")
+                 + (f"  and also {v['also']}" if v.get("also") else ""),
                  f"  {v['reason']}"]
         for n, e in (v.get("parameters") or {}).items():
             s = e.get("stderr")
@@ -274,64 +291,15 @@ class GapDiagnosis:
         base_full = run_tasks([Task(None, -1, all_ids, (), theta, {}, ics, 3 * s.max_nfev, horizons=hz,
                                     warm_shifts=shifts0)], data, tables, map)[0].fit
         say(f"{len(testable)} candidate refits")
-        full_tasks = [Task(n, -1, all_ids, (), base_full.theta, effect_start(n), base_full.ics, s.max_nfev,
-                           floor=base_full, starts=effect_starts(n), horizons=hz, warm_shifts=base_full.shifts)
-                      for n in testable]
-        full = {r.task.effect: r.fit for r in run_tasks(full_tasks, data, tables, map)}
-        full[None] = base_full
-        # phase 2: (candidate, fold) refits and held-out evaluation
-        say(f"{(len(testable) + 1) * len(splits)} cross-validation refits")
-        cv_tasks = [Task(n, k, tr, te, full[n].theta, dict(full[n].values), full[n].ics,
-                         s.fold_nfev,
-                         warm_shifts=full[n].shifts)
-                    for n in [None, *testable] for k, (tr, te) in enumerate(splits)]
-        held: dict[str | None, dict[str, np.ndarray]] = {}
-        for r in run_tasks(cv_tasks, data, tables, map):
-            held.setdefault(r.task.effect, {}).update(r.heldout)
-
-        # where: residuals of the base refit on all runs
         base_res = residuals_by_run(data, tables, base_full)
         findings, channels = localise(data, base_res, min_ratio=s.min_ratio, alpha=s.alpha)
         top = next((f for f in findings if f.significant), None)
-
+        rnd = self._round(data, tables, theta, base_full, None, testable, splits, colour, top, map)
+        full, held, scores, aff_gap, affected = rnd.full, rnd.held, rnd.scores, rnd.aff_gap, rnd.affected
         base_ho = held.get(None, {})
         chi_b = float(sum(np.sum(v ** 2) for v in base_ho.values()))
         n_ho = int(sum(v.size for v in base_ho.values()))
         rms_b = channel_rms(data, base_ho)
-        scores = []
-        aff_gap: dict[str, tuple[float, int]] = {}
-        affected: dict[str, set[str]] = {}
-        for n in testable:
-            ho = held.get(n, {})
-            # held-out score on the runs the effect can change at all: on the others the
-            # two models differ only by the refit's own scatter, which in a large free-run
-            # misfit would drown a step-run effect (or invent one)
-            aff = _affected_runs(data, tables, base_full, n)
-            affected[n] = aff
-            aff_gap[n] = (float(sum(np.sum(v ** 2) - v.size for r, v in base_ho.items() if r in aff)),
-                          int(sum(v.size for r, v in base_ho.items() if r in aff)))
-            chi = float(sum(np.sum(v ** 2) for r, v in ho.items() if r in aff))
-            gain = float(sum(np.sum(v ** 2) for r, v in base_ho.items() if r in aff)) - chi
-            k = len(effect_fields(n))
-            f = full[n]
-            lr = (base_full.chi2 - f.chi2) / colour
-            p, note = p_value(n, lr, k)
-            closed = _closed(data, {r: v for r, v in base_ho.items() if r in aff}, {r: v for r, v in ho.items() if r in aff})
-            shrink = _region_shrink(data, base_ho, ho, top) if top else None
-            est = param_estimates(f, colour)
-            # the fitted magnitude must be resolved (|value| >= min_z sigma in one field at
-            # least): an effect fitted to zero explains nothing, whatever the scores say
-            zs = [abs(e["value"]) / e["stderr"] for e in est.values() if e["stderr"]]
-            resolved = (max(zs) >= s.min_z) if zs else True
-            q = bool(p < s.alpha and gain > s.min_gain * colour and closed >= s.min_closed and resolved)
-            scores.append(CandidateScore(
-                name=n, parameters=est, heldout_chi2=chi, heldout_n=int(sum(v.size for r, v in ho.items() if r in aff)),
-                heldout_gain=gain, gap_closed=closed, d_aic=(f.chi2 + 2 * k) - base_full.chi2,
-                d_bic=(f.chi2 + k * math.log(max(f.n, 1))) - base_full.chi2, lr=lr, p_value=p, p_value_note=note,
-                region_shrink=shrink, rms_before=rms_b, rms_after=channel_rms(data, ho), qualifies=q))
-        # held-out gains are comparable between candidates (unaffected runs add 0)
-        scores.sort(key=lambda c: (not c.qualifies, -c.heldout_gain))
-        scores = [replace(c, rank=i + 1) for i, c in enumerate(scores)]
 
         sig = [f for f in findings if f.significant]
         # an effect is named only where there is a gap to explain: a region above the
@@ -346,6 +314,7 @@ class GapDiagnosis:
         unclaimed = next((c for c in scores if c.qualifies), None) if not winners else None
         sindy = None
         augmented = None
+        second_round = None
         if winners:
             w = winners[0]
             # a tie: the runner-up's held-out chi-square is within what noise alone moves
@@ -381,7 +350,28 @@ class GapDiagnosis:
             verdict = {"effect": w.name, "ties": ties, "reason": reason, "parameters": dict(w.parameters),
                        "region": region.to_dict() if region else None,
                        "localised_by": "finding" if top is not None else "winner's held-out shrink"}
-            augmented = _augmented_doc(full[w.name], w, colour)
+            second = None
+            if s.second_round:
+                say(f"second round: the other candidates on top of {w.name}")
+                second = self._second_round(data, tables, theta, w, rnd, testable, splits, colour, map)
+            if second is not None and second["effect"]:
+                c2 = next(c for c in scores if c.name == second["effect"])
+                s2 = next(c for c in second["scores"] if c.name == second["effect"])
+                verdict["also"] = c2.name
+                verdict["also_parameters"] = dict(s2.parameters)
+                verdict["reason"] += (f"; given {w.name}, {c2.name} explains the rest (held-out chi2 "
+                                      f"-{s2.heldout_gain:.0f} noise units further, LR p = {s2.p_value:.1e})")
+            # ranks follow the verdict: the winner first, then what explains the rest
+            lead = [w] + ([c2] if second is not None and second["effect"] else [])
+            scores = [replace(c, rank=i + 1) for i, c in enumerate(lead + [c for c in scores if c not in lead])]
+            if second is not None:
+                second_round = {k: v for k, v in second.items() if k != "scores"}
+                second_round["candidates"] = [c.to_dict() for c in second["scores"]]
+                if second["effect"]:
+                    augmented = _augmented_doc(second["fit"], s2, colour, also=w)
+                second_round.pop("fit", None)
+            if augmented is None:
+                augmented = _augmented_doc(full[w.name], w, colour)
             shrink = {"rms_before": w.rms_before, "rms_after": w.rms_after, "gap_closed": w.gap_closed,
                       "region": region.to_dict() if region else None, "shrink_in_region": reg_shrink}
         elif sig:
@@ -412,7 +402,116 @@ class GapDiagnosis:
             curves = {"before": base_ho, "after": held.get(winners[0].name, {}), "data": data}
         return GapResult(findings=tuple(findings), channels=channels, candidates=tuple(scores),
                          untestable=untestable, verdict=verdict, shrink=shrink, sindy=sindy, base=base_doc,
-                         augmented=augmented, settings=_settings_dict(s), curves=curves)
+                         augmented=augmented, settings=_settings_dict(s), curves=curves,
+                         second_round=second_round)
+
+    def _round(self, data: GapData, tables: StaticTables, theta: np.ndarray, base_fit: Any,
+               base_held: Mapping[str, np.ndarray] | None, names: Sequence[str],
+               splits: Sequence[tuple[tuple[str, ...], tuple[str, ...]]], colour: float, top: Finding | None,
+               map: Callable[..., Iterable[Any]]) -> "_Round":
+        """Refit every effect of ``names`` on top of ``base_fit`` (the base refit, or a
+        first round's winner, whose fields stay fixed), cross-validate and score it
+        against ``base_fit``'s held-out residuals (``base_held``; None: computed here)."""
+        s = self.settings
+        all_ids = data.run_ids
+        hz = tuple(s.horizons)
+        fixed = {**dict(base_fit.fixed), **dict(base_fit.values)}
+        full_tasks = [Task(n, -1, all_ids, (), base_fit.theta, effect_start(n), base_fit.ics, s.max_nfev,
+                           floor=base_fit, starts=effect_starts(n), horizons=hz, warm_shifts=base_fit.shifts,
+                           scan=True, given_theta=theta, fixed=fixed)
+                      for n in names]
+        full = {r.task.effect: r.fit for r in run_tasks(full_tasks, data, tables, map)}
+        # (candidate, fold) refits and held-out evaluation
+        cv = [n for n in names if not full[n].floored]
+        cv_tasks = [Task(n, k, tr, te, full[n].theta, dict(full[n].values), full[n].ics, s.fold_nfev,
+                         warm_shifts=full[n].shifts, fixed=fixed)
+                    for n in cv for k, (tr, te) in enumerate(splits)]
+        if base_held is None:
+            cv_tasks = [Task(None, k, tr, te, base_fit.theta, {}, base_fit.ics, s.fold_nfev,
+                             warm_shifts=base_fit.shifts) for k, (tr, te) in enumerate(splits)] + cv_tasks
+        held: dict[str | None, dict[str, np.ndarray]] = {}
+        for r in run_tasks(cv_tasks, data, tables, map):
+            held.setdefault(r.task.effect, {}).update(r.heldout)
+        if base_held is not None:
+            held[None] = dict(base_held)
+        for n in names:
+            if full[n].floored:
+                # the candidate is the base model (its refit found nothing better): its
+                # held-out score is the base's, not the scatter of another short refit
+                # (seen: 4e4 noise units either way for effects fitted to zero)
+                held[n] = dict(held.get(None, {}))
+        base_ho = held.get(None, {})
+        rms_b = channel_rms(data, base_ho)
+        scores = []
+        aff_gap: dict[str, tuple[float, int]] = {}
+        affected: dict[str, set[str]] = {}
+        for n in names:
+            ho = held.get(n, {})
+            # held-out score on the runs the effect can change at all: on the others the
+            # two models differ only by the refit's own scatter, which in a large free-run
+            # misfit would drown a step-run effect (or invent one)
+            aff = _affected_runs(data, tables, base_fit, n)
+            affected[n] = aff
+            aff_gap[n] = (float(sum(np.sum(v ** 2) - v.size for r, v in base_ho.items() if r in aff)),
+                          int(sum(v.size for r, v in base_ho.items() if r in aff)))
+            chi = float(sum(np.sum(v ** 2) for r, v in ho.items() if r in aff))
+            gain = float(sum(np.sum(v ** 2) for r, v in base_ho.items() if r in aff)) - chi
+            k = len(effect_fields(n))
+            f = full[n]
+            lr = (base_fit.chi2 - f.chi2) / colour
+            p, note = p_value(n, lr, k)
+            closed = _closed(data, {r: v for r, v in base_ho.items() if r in aff}, {r: v for r, v in ho.items() if r in aff})
+            shrink = _region_shrink(data, base_ho, ho, top) if top else None
+            est = param_estimates(f, colour)
+            # the fitted magnitude must be resolved (|value| >= min_z sigma in one field at
+            # least): an effect fitted to zero explains nothing, whatever the scores say
+            zs = [abs(e["value"]) / e["stderr"] for e in est.values() if e["stderr"]]
+            resolved = (max(zs) >= s.min_z) if zs else True
+            q = bool(p < s.alpha and gain > s.min_gain * colour and closed >= s.min_closed and resolved)
+            scores.append(CandidateScore(
+                name=n, parameters=est, heldout_chi2=chi, heldout_n=int(sum(v.size for r, v in ho.items() if r in aff)),
+                heldout_gain=gain, gap_closed=closed, d_aic=(f.chi2 + 2 * k) - base_fit.chi2,
+                d_bic=(f.chi2 + k * math.log(max(f.n, 1))) - base_fit.chi2, lr=lr, p_value=p, p_value_note=note,
+                region_shrink=shrink, rms_before=rms_b, rms_after=channel_rms(data, ho), qualifies=q))
+        # held-out gains are comparable between candidates (unaffected runs add 0)
+        scores.sort(key=lambda c: (not c.qualifies, -c.heldout_gain))
+        scores = [replace(c, rank=i + 1) for i, c in enumerate(scores)]
+        return _Round(full=full, held=held, scores=scores, aff_gap=aff_gap, affected=affected)
+
+    def _second_round(self, data: GapData, tables: StaticTables, theta: np.ndarray, w: CandidateScore,
+                      rnd: "_Round", names: Sequence[str], splits: Any, colour: float,
+                      map: Callable[..., Iterable[Any]]) -> dict[str, Any] | None:
+        """Forward selection's second step: every other testable candidate is refitted on
+        top of the winner (its fields held) and scored against the winner's held-out
+        residuals, with the first round's tests: one that qualifies is named where the
+        winner's own fit still leaves a region above the noise, or, without one, on
+        strong evidence of its own (LR p below ``alpha**2``, held-out gain above
+        ``strong_gain`` noise-colour units), as in the first round. A campaign with two
+        effects gets both named; after a winner that closes the gap, nothing qualifies."""
+        s = self.settings
+        win_fit = rnd.full[w.name]
+        left, _ = localise(data, residuals_by_run(data, tables, win_fit), min_ratio=s.min_ratio, alpha=s.alpha)
+        left_sig = [f for f in left if f.significant]
+        others = [n for n in names if n != w.name]
+        if not others:
+            return None
+        r2 = self._round(data, tables, theta, win_fit, rnd.held[w.name], others, splits, colour,
+                         left_sig[0] if left_sig else None, map)
+        q = [c for c in r2.scores if c.qualifies and (left_sig or (c.p_value < s.alpha ** 2
+                                                                     and c.heldout_gain > s.strong_gain * colour))]
+        return {"given": w.name, "findings_left": [f.to_dict() for f in left_sig[:5]], "scores": r2.scores,
+                "effect": q[0].name if q else None, "fit": r2.full[q[0].name] if q else None}
+
+
+@dataclass(frozen=True)
+class _Round:
+    """One round of candidate refits: full fits, held-out residuals, ranked scores."""
+
+    full: Mapping[str | None, Any]
+    held: Mapping[str | None, Mapping[str, np.ndarray]]
+    scores: list[CandidateScore]
+    aff_gap: Mapping[str, tuple[float, int]]
+    affected: Mapping[str, set[str]]
 
 
 def _settings_dict(s: GapSettings) -> dict[str, Any]:
@@ -432,7 +531,7 @@ def _affected_runs(data: GapData, tables: StaticTables, fit: Any, name: str, thr
     on = Effects.only(name)
     vals = {f: float(getattr(on, f)) for f in EFFECTS[name].fields}
     alt = RefitResult(name, fit.theta, vals, fit.ics, fit.chi2, fit.n, fit.n_params, np.zeros((0, 0)), True, 0,
-                      fit.shifts)
+                      fit.shifts, fixed={**dict(fit.fixed), **dict(fit.values)})
     r0 = residuals_by_run(data, tables, fit)
     r1 = residuals_by_run(data, tables, alt)
     return {k for k in r0 if np.nanmax(np.abs(r0[k] - r1[k])) > threshold}
@@ -556,19 +655,23 @@ def _resolve_base(campaign: Any, base: Any, tables: Any, say: Callable[[str], No
     return params, tables, ics, shifts
 
 
-def _augmented_doc(fit: Any, score: CandidateScore, colour: float) -> dict[str, Any]:
-    """The winner's model as a fit document (schema ftbsysid.fit/1)."""
+def _augmented_doc(fit: Any, score: CandidateScore, colour: float, also: CandidateScore | None = None) -> dict[str, Any]:
+    """The winner's model as a fit document (schema ftbsysid.fit/1); ``fit`` and
+    ``score`` of the second round's effect with ``also`` the first round's winner (held
+    in that fit)."""
     from ftbsysid.fits.result import Estimate, FitInfo, FitResult
 
     params = {n: Estimate(value=float(fit.theta[PACKED_NAMES.index(n)]), unit=UNITS.get(n, ""))
               for n in ("C_pd", "C_gd", "C_pdd", "D_pd", "D_gd", "D_gdd", "tau_phi", "tau_gamma", "tau_l", "tau_n")}
-    for n, e in score.parameters.items():
-        params[n] = Estimate(value=e["value"], stderr=e["stderr"], unit=_EFFECT_UNITS.get(n, ""),
-                             note=f"effect {score.name}")
+    for sc in ([also] if also is not None else []) + [score]:
+        for n, e in sc.parameters.items():
+            params[n] = Estimate(value=e["value"], stderr=e["stderr"], unit=_EFFECT_UNITS.get(n, ""),
+                                 note=f"effect {sc.name}" + (" (first round, held in the second)" if sc is also else ""))
+    names = ([also.name] if also is not None else []) + [score.name]
     res = FitResult(kind="gap_augmented", parameters=params,
                     fit=FitInfo(cost=float(fit.chi2) / 2, iterations=int(fit.nfev), converged=bool(fit.converged),
                                 status="ok" if fit.converged else "not converged", n_data=int(fit.n)),
-                    extra={"effect": score.name, "effects": fit.effects().to_dict(), "noise_colour": colour})
+                    extra={"effect": "+".join(names), "effects": fit.effects().to_dict(), "noise_colour": colour})
     return res.to_dict()
 
 

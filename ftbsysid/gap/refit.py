@@ -69,6 +69,69 @@ def effect_start(name: str) -> dict[str, float]:
     return {k: 0.1 * v for k, v in typ.items()}
 
 
+def scan_grid(name: str, n: int = 9) -> list[dict[str, float]]:
+    """Magnitudes of effect ``name`` at which :func:`scan_start` evaluates the cost.
+
+    Per magnitude field, ``n`` values over twice the registry's realistic range (the
+    data may hold a larger effect than expected), clipped to the fitted bounds; 0 (the
+    base) included. For a second-order blowing response the grid is uniform in its time
+    scale ``1/wn`` (its "off" is wn -> infinity). Two-field effects get the product of
+    two ``n - 2``-point grids.
+    """
+    spec = EFFECTS[name]
+    axes: list[tuple[str, np.ndarray]] = []
+    k = n if len(spec.ranges) == 1 else max(n - 2, 3)
+    for f, lo, hi in spec.ranges:
+        b_lo, b_hi = _EFFECT_BOUNDS.get(f, (-np.inf, np.inf))
+        if f == "blowing_wn":
+            ts = np.linspace(0.0, 2.0 / lo, k + 1)[1:]
+            vals = np.clip(1.0 / ts, b_lo, b_hi)
+        else:
+            a = 2.0 * lo if lo < 0 else lo
+            vals = np.clip(np.union1d(np.linspace(a, 2.0 * hi, k), [0.0]), b_lo, b_hi)
+        axes.append((f, np.unique(vals)))
+    grids = np.meshgrid(*[v for _f, v in axes], indexing="ij")
+    return [{f: float(g.flat[i]) for (f, _v), g in zip(axes, grids)} for i in range(grids[0].size)]
+
+
+def scan_start(data: GapData, tables: StaticTables, theta: np.ndarray, name: str,
+               ics: Mapping[str, Any] | None = None, shifts: Mapping[str, float] | None = None,
+               horizon: float = 0.4, n: int = 9, fixed: Mapping[str, float] | None = None
+               ) -> tuple[dict[str, float], float]:
+    """The grid point of :func:`scan_grid` with the lowest cost, the model held at ``theta``.
+
+    A local refit from a small start can end in a wrong basin when the effect is large
+    (a Coulomb torque of 4 typical values, a long hysteresis): the cost in the effect's
+    magnitude is not convex once the motion changes. A coarse scan over the realistic
+    range, on the first ``horizon`` of each free run (where the initial conditions,
+    held at ``ics``, still describe the motion) and on the step runs, picks the basin;
+    the refit then starts there. Each point costs one simulation of the runs. ``fixed``:
+    fields of other effects held in the model (the second round).
+
+    Returns
+    -------
+    start : dict
+        Effect field -> value at the lowest cost.
+    chi2 : float
+        That cost [noise units squared].
+    """
+    head = GapData(tuple(d.head(horizon) for d in data.free), data.step, data.free_noise) if horizon < 1.0 else data
+    best, best_c = None, np.inf
+    x = []
+    for d in head.free:
+        x += list(np.asarray((ics or {}).get(d.run_id, d.x0), float))
+    grid = scan_grid(name, n)
+    prob = GapProblem(head, tables, theta, None, (), effect_values={**dict(fixed or {}), **grid[0]})
+    xs = np.asarray(x + [float((shifts or {}).get(d.run_id, 0.0)) for d in head.free][: prob.n_s], float)
+    for pt in grid:
+        prob.evalues0 = {**dict(fixed or {}), **pt}
+        r = prob.residual(xs)
+        c = float(r @ r)
+        if np.isfinite(c) and c < best_c:
+            best, best_c = pt, c
+    return dict(best or effect_start(name)), float(best_c)
+
+
 def _effect_scale(f: str, name: str) -> float:
     typ = dict(EFFECTS[name].typical)
     return max(abs(typ.get(f, 1.0)), 1e-6)
@@ -99,6 +162,12 @@ class RefitResult:
     nfev : int
     shifts : dict
         run_id -> fitted clock offset of the suspension channel (gamma) [s].
+    floored : bool
+        The effect's refit ended above the base and was replaced by the base (magnitudes
+        0): the candidate is the base model.
+    fixed : dict
+        Fields of effects held in the model, not fitted (the second round of the
+        diagnosis: the first round's winner) [their units].
     """
 
     effect: str | None
@@ -112,9 +181,12 @@ class RefitResult:
     converged: bool
     nfev: int
     shifts: Mapping[str, float] = field(default_factory=dict)
+    floored: bool = False
+    fixed: Mapping[str, float] = field(default_factory=dict)
 
     def effects(self) -> Effects:
-        return Effects(**dict(self.values)) if self.values else Effects()
+        vals = {**dict(self.fixed), **dict(self.values)}
+        return Effects(**vals) if vals else Effects()
 
 
 class GapProblem:
@@ -374,7 +446,7 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
           ics: Mapping[str, Any] | None = None, start: Mapping[str, float] | None = None,
           max_nfev: int = 20, vary: Sequence[str] | None = None, fix_globals: bool = False,
           horizons: Sequence[float] = (1.0,), shifts: Mapping[str, float] | None = None,
-          clock_offsets: bool = True) -> RefitResult:
+          clock_offsets: bool = True, fixed: Mapping[str, float] | None = None) -> RefitResult:
     """Refit the base model (``effect=None``) or the base model plus ``effect`` to ``data``.
 
     Parameters
@@ -408,6 +480,8 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
         Fractions of each free run fitted in turn (as in the free fit: divergent motion
         makes the output-error cost multimodal, the first part of a run keeps the start
         in the right basin); the last is always the whole run.
+    fixed : mapping, optional
+        Fields of other effects held in the model at these values [their units].
     """
     horizons = tuple(h for h in horizons if h < 1.0) + (1.0,)
     if len(horizons) > 1 and data.free:
@@ -418,17 +492,18 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
         for h in horizons[:-1]:
             head = GapData(tuple(d.head(h) for d in data.free), data.step, data.free_noise)
             r = refit(head, tables, th, effect, ics=x_ics, start=vals or None, max_nfev=max_nfev, vary=vary,
-                      fix_globals=fix_globals, shifts=x_s, clock_offsets=clock_offsets)
+                      fix_globals=fix_globals, shifts=x_s, clock_offsets=clock_offsets, fixed=fixed)
             th, x_ics, vals, x_s = r.theta, dict(r.ics), dict(r.values), dict(r.shifts)
         return refit(data, tables, th, effect, ics=x_ics, start=vals or None, max_nfev=max_nfev, vary=vary,
-                     fix_globals=fix_globals, shifts=x_s, clock_offsets=clock_offsets)
+                     fix_globals=fix_globals, shifts=x_s, clock_offsets=clock_offsets, fixed=fixed)
     theta = pack_params(base) if isinstance(base, ModelParams) else np.asarray(base, float)
     vary = () if fix_globals else tuple(vary if vary is not None else _vary_for(data))
     efields = effect_fields(effect)
     evals = dict(effect_start(effect) if effect else {})
     evals.update(start or {})
+    held = {**dict(fixed or {}), **(evals if fix_globals else {})}
     prob = GapProblem(data, tables, theta, None if fix_globals else effect, vary,
-                      effect_values=evals if fix_globals else None, clock_offsets=clock_offsets)
+                      effect_values=held or None, clock_offsets=clock_offsets)
     P = default_parameters(ModelParams(**{n: float(v) for n, v in zip(PACKED_NAMES, theta)}))
     lo = [P[n].min for n in vary]
     hi = [P[n].max for n in vary]
@@ -467,7 +542,7 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
     if prob.n_x == 0:
         r = prob.residual(x0)
         return RefitResult(effect, theta, {f: evals[f] for f in efields}, {}, float(r @ r), int(prob.n_data), 0,
-                           np.zeros((0, 0)), True, 0)
+                           np.zeros((0, 0)), True, 0, fixed=dict(fixed or {}))
     sol = _lm(prob.residual, lambda v: prob.jac(v, np.where(v + steps > hi, -np.abs(steps), np.abs(steps))),
               x0, lo, hi, scale, max_nfev)
     x = sol.x
@@ -490,6 +565,7 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
         chi2=float(r @ r), n=int(prob.n_data), n_params=int(prob.n_x), cov_effect=cov_e,
         converged=bool(sol.status > 0), nfev=int(sol.nfev),
         shifts={d.run_id: float(sh[i]) for i, d in enumerate(data.free) if i < sh.size},
+        fixed=dict(fixed or {}),
     )
 
 

@@ -47,3 +47,15 @@ def gravity_campaign(tmp_path_factory, small_plan):
 @pytest.fixture(scope="session")
 def coulomb_campaign(tmp_path_factory, small_plan):
     return _make(tmp_path_factory, small_plan, "gap_cg", {"coulomb_gamma": 0.004})
+
+
+@pytest.fixture(scope="session")
+def big_coulomb_campaign(tmp_path_factory, small_plan):
+    """A Coulomb torque of 3.2 typical values in the gamma bearing (0.8 of the realistic
+    range's top): beyond the reach of a local refit from the typical value."""
+    return _make(tmp_path_factory, small_plan, "gap_cg_big", {"coulomb_gamma": 0.016}, seed=7)
+
+
+@pytest.fixture(scope="session")
+def gravity_dead_time_campaign(tmp_path_factory, small_plan):
+    return _make(tmp_path_factory, small_plan, "gap_kg_td", {"dk_G": 0.05, "T_d": 0.02})

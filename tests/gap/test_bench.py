@@ -58,6 +58,27 @@ def test_draws_are_within_the_ranges_and_reproducible(tmp_path):
     # tasks seed by seed: none, aero_hysteresis, sensor_lag, then again with seed 1
     assert a == b and a[1] != a[4] and set(a[1]) == set(a[4])  # same seeds, same draws; not across seeds
     assert set(NOT_INJECTED) <= set(EFFECTS)
+    # the second round is on unless asked off, for every campaign
+    assert all(t.second_round for t in bench_tasks(["sensor_lag"], 1, out=tmp_path / "c"))
+    assert not any(t.second_round for t in bench_tasks(["sensor_lag"], 1, out=tmp_path / "d", second_round=False))
+
+
+def test_a_saved_bench_reads_back_with_the_second_effect(tmp_path):
+    """``--json`` of a bench is read back by ``BenchResult.from_dict`` (the README's table
+    is printed that way); the second round's effect is kept, and an older document
+    without it reads as None."""
+    from ftbsysid.gap.bench import BenchCase, BenchResult
+
+    c = BenchCase(("coulomb_friction_roll", "blowing_dead_time"), {"coulomb_roll": 2e-3, "T_d": 0.01}, 0,
+                  "coulomb_friction_roll", also="blowing_dead_time",
+                  ranks={"coulomb_friction_roll": 1, "blowing_dead_time": 2})
+    res = BenchResult((c,), {"base": "truth", "seeds": 1, "effects": []})
+    back = BenchResult.from_dict(json.loads(json.dumps(res.to_dict())))
+    assert back.cases[0].also == "blowing_dead_time" and back.summary()["pairs_both_top"] == 1
+    assert "also blowing_dead_time" in back.report()
+    old = res.to_dict()
+    del old["cases"][0]["also"]
+    assert BenchResult.from_dict(old).cases[0].also is None
 
 
 def test_bad_options_are_one_line_errors(tmp_path):

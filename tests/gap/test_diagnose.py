@@ -20,16 +20,18 @@ from ftbsysid.datasets import load_truth
 from ftbsysid.gap import GapDiagnosis, GapSettings
 
 
-def _diagnose(folder, candidates):
+def _diagnose(folder, candidates, **settings):
     camp = ftbsysid.load_campaign(folder)
     truth = load_truth(folder)
-    res = GapDiagnosis(GapSettings(candidates=candidates)).fit(camp, base=truth.spec.model, tables=truth.tables())
+    res = GapDiagnosis(GapSettings(candidates=candidates, **settings)).fit(camp, base=truth.spec.model,
+                                                                           tables=truth.tables())
     json.dumps(res.to_dict(), allow_nan=False)  # the document is JSON-safe
     return res
 
 
 def test_blowing_dead_time_is_named(dead_time_campaign):
-    res = _diagnose(dead_time_campaign, ("blowing_dead_time", "blowing_second_order", "sensor_lag"))
+    res = _diagnose(dead_time_campaign, ("blowing_dead_time", "blowing_second_order", "sensor_lag"),
+                    second_round=False)
     assert res.verdict["effect"] == "blowing_dead_time", res.report()
     assert res.candidates[0].name == "blowing_dead_time"
     T_d = res.verdict["parameters"]["T_d"]
@@ -54,17 +56,37 @@ def test_cancellation_gravity_is_named_and_closes_the_gap(gravity_campaign):
     assert w.gap_closed > 0.7  # the issue's bar: >= 70 % of the gap above noise
     assert w.rms_after["gamma"] < 2.0 < w.rms_before["gamma"]
     assert res.augmented["parameters"]["dk_G"]["value"] == pytest.approx(dk)
+    # one effect in the truth: the second round, on top of the winner, names nothing
+    assert res.second_round is not None and res.second_round["given"] == "cancellation_gravity"
+    assert res.second_round["effect"] is None and "also" not in res.verdict, res.report()
+
+
+def test_two_effects_are_both_named(gravity_dead_time_campaign):
+    """Residual gravity (0.05 N m) in the free runs and a 20 ms blowing dead time at the
+    steps: the first round names the gravity (its gap is 10^2 times larger), the second,
+    refitted on top of it, the dead time; both rank in the top two and the augmented
+    model holds both at their true values (the tolerances of the single-effect tests)."""
+    res = _diagnose(gravity_dead_time_campaign, ("cancellation_gravity", "blowing_dead_time", "coulomb_friction_gamma"))
+    assert res.verdict["effect"] == "cancellation_gravity", res.report()
+    assert res.verdict.get("also") == "blowing_dead_time", res.report()
+    assert [c.name for c in res.candidates[:2]] == ["cancellation_gravity", "blowing_dead_time"]
+    assert abs(res.verdict["parameters"]["dk_G"]["value"] - 0.05) < 0.005
+    assert abs(res.verdict["also_parameters"]["T_d"]["value"] - 0.02) < 0.005
+    eff = res.augmented["extra"]["effects"]
+    assert abs(eff["dk_G"] - 0.05) < 0.005 and abs(eff["T_d"] - 0.02) < 0.005
 
 
 def test_coulomb_friction_gamma_is_named(coulomb_campaign):
-    res = _diagnose(coulomb_campaign, ("coulomb_friction_gamma", "cancellation_gravity", "aero_hysteresis"))
+    # (the second round is the gravity test's and the two-effect test's concern; off here for time)
+    res = _diagnose(coulomb_campaign, ("coulomb_friction_gamma", "cancellation_gravity", "aero_hysteresis"),
+                    second_round=False)
     assert res.verdict["effect"] == "coulomb_friction_gamma", res.report()
     c = res.verdict["parameters"]["coulomb_gamma"]["value"]
-    assert abs(c - 0.004) < 0.001
-    # measured: 65-68 % of the held-out gap closed (the refit stops short of the true
-    # 4e-3 at 3.2-3.4e-3: the smoothed sign is hard on a warm start from a base fit
-    # whose damping took up part of the friction); below the issue's 70 % bar, noted
-    assert res.candidates[0].gap_closed > 0.6
+    # measured 3.997e-3, 98 % of the held-out gap closed. Before the scanned start from
+    # the base model as given, the refit stopped at 3.2-3.4e-3 (65-68 % closed): from the
+    # refitted base, whose damping had taken up part of the friction, no path led on
+    assert abs(c - 0.004) < 0.0003
+    assert res.candidates[0].gap_closed > 0.7  # the issue's bar
 
 
 def test_no_effect_gives_none(null_campaign):
@@ -74,3 +96,7 @@ def test_no_effect_gives_none(null_campaign):
     assert not any(f.significant for f in res.findings)
     # the base model is at the noise floor on every channel (held out)
     assert all(0.8 < v < 1.3 for v in res.shrink["rms_before"].values()), res.shrink
+    # a candidate whose refit found nothing better than the base is the base: same score
+    for c in res.candidates:
+        if all(e["value"] == 0.0 for e in c.parameters.values()):
+            assert c.heldout_gain == 0.0, c

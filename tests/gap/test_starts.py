@@ -1,0 +1,86 @@
+"""Where the candidate refits start and how the runs are split: the parts of the diagnosis
+that decide whether a large effect is found at all.
+
+Two failures of the blind bench (2026-12-13) motivate these tests: a Coulomb torque of 4
+typical values in the gamma bearing fitted to a third of its value from a start at the
+typical value, and folds that put every blown free run in one fold (the bench's plan
+alternates blowing off and on), so that each fold was scored on extrapolation to the
+other blowing level.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import ftbsysid
+from ftbsysid.datasets import load_truth
+from ftbsysid.gap.candidates import folds
+from ftbsysid.gap.data import gap_data
+from ftbsysid.gap.refit import _EFFECT_BOUNDS, refit, scan_grid, scan_start
+from ftbsysid.model.effects import EFFECTS
+from ftbsysid.model.params import pack_params
+
+
+def test_folds_are_stratified_by_blowing(null_campaign):
+    """Free runs blowing off, on, off, on (the bench's plan): each fold must hold one of
+    each; dealing the runs round robin in file order puts both blown runs in one fold."""
+    data = gap_data(ftbsysid.load_campaign(null_campaign))
+    assert len(data.free) == 4
+    blown = tuple(dataclasses.replace(d, cmu=np.full_like(d.cmu, 0.02)) if i % 2 else d
+                  for i, d in enumerate(data.free))
+    data = dataclasses.replace(data, free=blown)
+    level = {d.run_id: float(np.mean(d.cmu)) for d in data.free}
+    splits = folds(data, 2)
+    assert len(splits) == 2
+    for train, test in splits:
+        for ids in (train, test):
+            levels = sorted(level[r] for r in ids if r in level)
+            assert levels == [0.0, 0.02], (ids, levels)
+    # every run is withheld exactly once
+    held = [r for _tr, te in splits for r in te]
+    assert sorted(held) == sorted(data.run_ids)
+
+
+@pytest.mark.parametrize("name", [n for n in EFFECTS if n != "accel_scale"])
+def test_scan_grid_spans_twice_the_realistic_range(name):
+    """The scan must reach beyond the registry's range (data may hold a larger effect
+    than expected) and contain the base (0), within the refit's bounds."""
+    grid = scan_grid(name)
+    for f, lo, hi in EFFECTS[name].ranges:
+        vals = np.array([g[f] for g in grid])
+        b_lo, b_hi = _EFFECT_BOUNDS[f]
+        assert np.all((vals >= b_lo) & (vals <= b_hi))
+        if f == "blowing_wn":
+            # uniform in the time scale 1/wn up to twice the slowest realistic response
+            assert vals.min() == pytest.approx(max(lo / 2.0, b_lo))
+            ts = np.sort(1.0 / vals)
+            assert np.allclose(np.diff(ts), ts[0])  # evenly spaced from 0, 0 (off) excluded
+            continue
+        assert 0.0 in vals
+        assert vals.max() == pytest.approx(min(2.0 * hi, b_hi))
+        if lo < 0:
+            assert vals.min() == pytest.approx(max(2.0 * lo, b_lo))
+    if len(EFFECTS[name].ranges) == 2:
+        assert len({tuple(g.values()) for g in grid}) == len(grid) >= 25  # the product grid
+
+
+def test_scan_start_finds_a_large_coulomb_torque(big_coulomb_campaign):
+    """A Coulomb torque of 0.016 N m in the gamma bearing (3.2 typical values, 0.8 of the
+    realistic range's top): the scan, with the base held at the true parameters, must
+    pick the grid point next to it (grid step 0.005 N m), and the refit from there must
+    land on it (the true model's chi-square is about the number of samples)."""
+    folder = big_coulomb_campaign
+    camp = ftbsysid.load_campaign(folder)
+    truth = load_truth(folder)
+    data = gap_data(camp)
+    theta = pack_params(truth.spec.model)
+    best, chi2 = scan_start(data, truth.tables(), theta, "coulomb_friction_gamma")
+    assert abs(best["coulomb_gamma"] - 0.016) <= 0.0026, best
+    zero, _ = scan_start(data, truth.tables(), theta, "coulomb_friction_gamma", n=1)  # the grid {0}
+    assert zero == {"coulomb_gamma": 0.0}
+    fit = refit(data, truth.tables(), theta, "coulomb_friction_gamma", start=best, max_nfev=20)
+    assert abs(fit.values["coulomb_gamma"] - 0.016) < 0.0015, fit.values
+    assert fit.chi2 < 1.5 * fit.n, (fit.chi2, fit.n)
