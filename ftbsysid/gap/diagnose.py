@@ -354,24 +354,20 @@ class GapDiagnosis:
             if s.second_round:
                 say(f"second round: the other candidates on top of {w.name}")
                 second = self._second_round(data, tables, theta, w, rnd, testable, splits, colour, map)
-            if second is not None and second["effect"]:
-                c2 = next(c for c in scores if c.name == second["effect"])
-                s2 = next(c for c in second["scores"] if c.name == second["effect"])
-                verdict["also"] = c2.name
+            s2 = next((c for c in second["scores"] if c.name == second["effect"]), None) if second else None
+            if s2 is not None:
+                verdict["also"] = s2.name
                 verdict["also_parameters"] = dict(s2.parameters)
-                verdict["reason"] += (f"; given {w.name}, {c2.name} explains the rest (held-out chi2 "
+                verdict["reason"] += (f"; given {w.name}, {s2.name} explains the rest (held-out chi2 "
                                       f"-{s2.heldout_gain:.0f} noise units further, LR p = {s2.p_value:.1e})")
             # ranks follow the verdict: the winner first, then what explains the rest
-            lead = [w] + ([c2] if second is not None and second["effect"] else [])
+            lead = [w] + [c for c in scores if s2 is not None and c.name == s2.name]
             scores = [replace(c, rank=i + 1) for i, c in enumerate(lead + [c for c in scores if c not in lead])]
             if second is not None:
-                second_round = {k: v for k, v in second.items() if k != "scores"}
-                second_round["candidates"] = [c.to_dict() for c in second["scores"]]
-                if second["effect"]:
-                    augmented = _augmented_doc(second["fit"], s2, colour, also=w)
-                second_round.pop("fit", None)
-            if augmented is None:
-                augmented = _augmented_doc(full[w.name], w, colour)
+                second_round = {"given": second["given"], "findings_left": second["findings_left"],
+                                "effect": second["effect"], "candidates": [c.to_dict() for c in second["scores"]]}
+            augmented = (_augmented_doc(second["fit"], s2, colour, also=w) if s2 is not None
+                         else _augmented_doc(full[w.name], w, colour))
             shrink = {"rms_before": w.rms_before, "rms_after": w.rms_after, "gap_closed": w.gap_closed,
                       "region": region.to_dict() if region else None, "shrink_in_region": reg_shrink}
         elif sig:
@@ -442,6 +438,7 @@ class GapDiagnosis:
                 held[n] = dict(held.get(None, {}))
         base_ho = held.get(None, {})
         rms_b = channel_rms(data, base_ho)
+        base_res = residuals_by_run(data, tables, base_fit)  # once: every candidate's reference
         scores = []
         aff_gap: dict[str, tuple[float, int]] = {}
         affected: dict[str, set[str]] = {}
@@ -450,7 +447,7 @@ class GapDiagnosis:
             # held-out score on the runs the effect can change at all: on the others the
             # two models differ only by the refit's own scatter, which in a large free-run
             # misfit would drown a step-run effect (or invent one)
-            aff = _affected_runs(data, tables, base_fit, n)
+            aff = _affected_runs(data, tables, base_fit, n, base_res)
             affected[n] = aff
             aff_gap[n] = (float(sum(np.sum(v ** 2) - v.size for r, v in base_ho.items() if r in aff)),
                           int(sum(v.size for r, v in base_ho.items() if r in aff)))
@@ -522,9 +519,11 @@ def _settings_dict(s: GapSettings) -> dict[str, Any]:
     return d
 
 
-def _affected_runs(data: GapData, tables: StaticTables, fit: Any, name: str, threshold: float = 0.5) -> set[str]:
+def _affected_runs(data: GapData, tables: StaticTables, fit: Any, name: str,
+                   r0: Mapping[str, np.ndarray] | None = None, threshold: float = 0.5) -> set[str]:
     """Runs on which effect ``name`` at its typical magnitude moves the model's output by
-    more than ``threshold`` noise floors somewhere (initial conditions held)."""
+    more than ``threshold`` noise floors somewhere (initial conditions held); ``r0``:
+    ``fit``'s own residuals, when the caller has them."""
     from ftbsysid.gap.refit import RefitResult
     from ftbsysid.model.effects import Effects
 
@@ -532,7 +531,7 @@ def _affected_runs(data: GapData, tables: StaticTables, fit: Any, name: str, thr
     vals = {f: float(getattr(on, f)) for f in EFFECTS[name].fields}
     alt = RefitResult(name, fit.theta, vals, fit.ics, fit.chi2, fit.n, fit.n_params, np.zeros((0, 0)), True, 0,
                       fit.shifts, fixed={**dict(fit.fixed), **dict(fit.values)})
-    r0 = residuals_by_run(data, tables, fit)
+    r0 = residuals_by_run(data, tables, fit) if r0 is None else r0
     r1 = residuals_by_run(data, tables, alt)
     return {k for k in r0 if np.nanmax(np.abs(r0[k] - r1[k])) > threshold}
 

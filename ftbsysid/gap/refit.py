@@ -501,9 +501,9 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
     efields = effect_fields(effect)
     evals = dict(effect_start(effect) if effect else {})
     evals.update(start or {})
-    held = {**dict(fixed or {}), **(evals if fix_globals else {})}
+    preset = {**dict(fixed or {}), **(evals if fix_globals else {})}  # effect fields not fitted
     prob = GapProblem(data, tables, theta, None if fix_globals else effect, vary,
-                      effect_values=held or None, clock_offsets=clock_offsets)
+                      effect_values=preset or None, clock_offsets=clock_offsets)
     P = default_parameters(ModelParams(**{n: float(v) for n, v in zip(PACKED_NAMES, theta)}))
     lo = [P[n].min for n in vary]
     hi = [P[n].max for n in vary]
