@@ -164,7 +164,7 @@ def divergence_check(
         dt = float(d.t[1] - d.t[0])
         horizon = 2.0 * float(d.t[-1]) + 2.0 if d.t_stop is None else max(2.0 * d.t_stop, d.t_stop + 2.0)
         t = np.arange(int(horizon / dt) + 1) * dt
-        x0 = initial_state(params, tables, ic[0], ic[1], ic[2], ic[3], float(d.cmu[0]))
+        x0 = initial_state(params, tables, ic[0], ic[1], ic[2], ic[3], d.cmu0)
         tr = simulate(params, tables, t, float(d.cmu[-1]), x0)
         t_pred = float(t[tr.stop_index]) if tr.stop_index >= 0 else None
         n_meas = d.t.size

@@ -131,6 +131,10 @@ class FreeRunData:
         Uncertainty of the suspension computer's time base against the acquisition
         clock over this run [s] (:func:`clock_offset_sigma`): the prior sigma of the
         run's clock-offset nuisance parameter.
+    cmu_pre : float or None
+        Blowing command held while the model was locked before release [-]: the lags
+        start steady at it. None: ``cmu[0]`` (a free run's blowing is constant; a
+        closed-loop run's controller switches on at release, from no blowing).
     """
 
     run_id: str
@@ -144,6 +148,12 @@ class FreeRunData:
     t_stop: float | None
     eq: Mapping[str, np.ndarray] = field(default_factory=dict)
     clock_sigma: float = CLOCK_OFFSET_PRIOR_S
+    cmu_pre: float | None = None
+
+    @property
+    def cmu0(self) -> float:
+        """Blowing the lags are steady at when the run starts [-] (see ``cmu_pre``)."""
+        return float(self.cmu[0] if self.cmu_pre is None else self.cmu_pre)
 
     def head(self, fraction: float) -> "FreeRunData":
         """The first ``fraction`` of the run (at least 100 samples)."""
@@ -203,13 +213,18 @@ def prepare_free_runs(runs: Sequence[Any], outputs: Sequence[str] = ("phi", "gam
             sig.append(max(s, 1e-12))
         pre = locked.iloc[-200:] if len(locked) else seg.iloc[:5]
         x0 = np.array([pre["phi"].mean(), pre["gamma"].mean(), 0.0, 0.0])
+        # the blowing before release sets the lags' start: a closed-loop run's controller
+        # switches on at release (its first command is not what the lags were steady at)
+        c_pre = pre["cmu_command"].to_numpy(float)
+        c_pre = c_pre[np.isfinite(c_pre)]
+        cmu_pre = float(np.median(c_pre[-50:])) if len(locked) and c_pre.size else None
         t_stop = run.meta.event("stop")
         eq = {k: seg[k].to_numpy(float) for k in _EQ_COLUMNS if k in seg}
         out.append(FreeRunData(
             run_id=run.run_id, path=str(run.meta.path), t0=float(t[0]),
             t=np.arange(t.size) * dt, y=y, cmu=np.ascontiguousarray(seg["cmu_command"].to_numpy(float)),
             x0=x0, sigma=np.array(sig), t_stop=None if t_stop is None else float(t_stop - t[0]), eq=eq,
-            clock_sigma=clock_offset_sigma(run, 0.5 * float(t[0] + t[-1])),
+            clock_sigma=clock_offset_sigma(run, 0.5 * float(t[0] + t[-1])), cmu_pre=cmu_pre,
         ))
     return out
 
@@ -379,7 +394,7 @@ class _Problem:
         x0 = x0s.copy()
         for r in range(self.n_runs):
             a0, b0, fa, fb = _kernel.eval_table(m.phi, m.gamma, m.cmu, m.coef, m.k0, float(ic[r, 0]),
-                                                float(ic[r, 1]), float(self.data[r].cmu[0]))
+                                                float(ic[r, 1]), self.data[r].cmu0)
             x0[r, 4:8] += dz * np.array([a0, b0, fa, fb])
         return PackedTables(pk.phi, pk.gamma, pk.cmu, pk.coef + dz * self.mode_coef[k], pk.k0), x0
 
@@ -387,7 +402,7 @@ class _Problem:
         """Initial state of run r: attitude and rates from ic_r, lags steady at the
         release attitude (the model was locked there), on the table moved by z."""
         d = self.data[r]
-        phi0, gam0, c0 = ic_r[0], ic_r[1], d.cmu[0]
+        phi0, gam0, c0 = ic_r[0], ic_r[1], d.cmu0
         # M_AS and F of the table in one compiled call (the values tables.M_AS and
         # tables.F give: the same interpolant)
         pk = self.pk

@@ -79,9 +79,11 @@ NOT_INJECTED: dict[str, str] = {
     "tubing_stiffness_roll": (
         "the bench's free runs stay within |phi| < 25 deg (the divergence takes gamma to its stop first), so "
         "the tubing moment beyond 40 deg never acts and the diagnosis rightly calls it untestable; a "
-        "closed-loop run released at phi = 45 deg would reach it, but the base model does not reproduce "
-        "closed-loop runs even without any effect (null case: phi, gamma rms 2.7 and 6.3 x noise; cause not "
-        "yet found), so it cannot be the test"),
+        "closed-loop run released at phi = 45 deg would reach it, but the generator's closed-loop runs cannot "
+        "be replayed: its 200 Hz controller chatters between +-C_mu0 and the 500 Hz blowing log records the "
+        "command up to one sample late, which aliases into a bias of the mean blowing (recorded command 30 % "
+        "rms off the true one; phi, gamma rms 37 and 62 x noise in a null campaign, 1.03 and 0.93 with the "
+        "true command), so it cannot be the test"),
     "static_extrapolation": (
         "the generator's truth tables span phi -110..110 deg and gamma -35..35 deg, beyond the rig's stops "
         "(105 deg, 30 deg): the bend, defined beyond the tables' range, never acts on a simulated run"),

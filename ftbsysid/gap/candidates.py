@@ -106,6 +106,7 @@ class Task:
     scan: bool = False  # one more start: the best point of a coarse scan (refit.scan_start)
     given_theta: np.ndarray | None = None  # the base model as given (not refitted): where the scanned start begins
     fixed: Mapping[str, float] = field(default_factory=dict)  # other effects' fields held (second round)
+    anchor: Mapping[str, tuple[float, float]] = field(default_factory=dict)  # prior of the fold refit (refit's anchor)
 
 
 @dataclass(frozen=True)
@@ -144,7 +145,8 @@ def run_task(task: Task, data: GapData, tables: StaticTables) -> TaskResult:
         # base fitted on whole runs off its optimum for nothing.
         hz = task.horizons if (i > 0 or not task.starts) else (1.0,)
         f = refit(train, tables, th0, task.effect, ics=task.warm_ics, start=start or None,
-                  max_nfev=task.max_nfev, horizons=hz, shifts=task.warm_shifts, fixed=task.fixed)
+                  max_nfev=task.max_nfev, horizons=hz, shifts=task.warm_shifts, fixed=task.fixed,
+                  anchor=task.anchor or None)
         if fit is None or f.chi2 < fit.chi2:
             fit = f
     if task.effect is not None and task.floor is not None and fit.chi2 > task.floor.chi2:

@@ -11,7 +11,7 @@ Two kinds of record carry the model's errors:
   table's level at that attitude.
 
 The noise floor comes from the data: the locked record before release (free runs),
-the record before the step (step runs), pooled over the runs of one blowing level whose
+the records before the step and once it has settled (step runs), pooled over the runs of one blowing level whose
 records agree (:func:`pooled_sigma`). Never from the generator's settings. For the free
 runs it is the standard deviation of the locked record about its linear trend, not the
 free fit's second-difference estimate: the reader's anti-alias boxcar and the resampling
@@ -40,6 +40,9 @@ FREE_CHANNELS = ("phi", "gamma", "M_gamma_free")
 #: The run columns those channels are read from.
 FREE_COLUMNS = ("phi", "gamma", "M_gamma")
 STEP_CHANNELS = ("M_phi", "M_gamma")
+#: After this long past the step a step run is settled: a hold at the new blowing level,
+#: whose scatter about its own trend is noise floor too [s].
+SETTLED_S = 0.5
 
 
 class GapDataError(ValueError):
@@ -68,7 +71,8 @@ class StepRunData:
     t_step : float
         Time of the step [s].
     noise : ndarray
-        (n_pre, 2) the pre-step record (increments), for the noise spectrum [N m].
+        (n, 2) the noise record: the pre-step increments about their mean, then the
+        settled part (from ``SETTLED_S`` after the step) about its linear trend [N m].
     """
 
     run_id: str
@@ -126,9 +130,21 @@ def _step_data(run: Any) -> StepRunData:
     y = np.column_stack([sd.y[c] for c in STEP_CHANNELS])
     pre = sd.t < sd.t_step - 2 * sd.h
     sig = np.array([max(sd.noise[c], 1e-12) for c in STEP_CHANNELS])
+    noise = y[pre] - y[pre].mean(axis=0)
+    # the settled part after the step is a hold too (at the new blowing): with it the
+    # floor rests on three times the samples. From the pre-step record alone (some 440
+    # coloured samples) it came out 1.1 to 1.4 % low against the settled scatter on the
+    # bench's six step runs, which alone is a fifth of a 20 ms dead time's whole gap
+    settled = y[sd.t >= sd.t_step + SETTLED_S]
+    if len(settled) >= 50 and len(noise) >= 10:
+        k = np.arange(len(settled), dtype=float)
+        settled = settled - np.polyval(np.polyfit(k, settled, 1), k[:, None])
+        dof = (len(noise) - 1) + (len(settled) - 2)
+        sig = np.maximum(np.sqrt((np.sum(noise ** 2, axis=0) + np.sum(settled ** 2, axis=0)) / dof), 1e-12)
+        noise = np.vstack([noise, settled])
     return StepRunData(run_id=sd.run_id, path=sd.path, t=sd.t - sd.t[0], cmu=np.ascontiguousarray(cmu),
                        phi=phi, gamma=gamma, y=y, win=np.asarray(sd.win), sigma=sig,
-                       t_step=float(sd.t_step - sd.t[0]), noise=y[pre])
+                       t_step=float(sd.t_step - sd.t[0]), noise=noise)
 
 
 def gap_data(campaign: Any, use_steps: bool = True) -> GapData:

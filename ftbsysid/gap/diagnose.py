@@ -102,6 +102,17 @@ class GapSettings:
         :meth:`GapDiagnosis._second_round`). Doubles the cost of a named diagnosis.
     horizons : tuple of float
         Fractions of each free run fitted in turn by the full refits.
+    fold_anchor : float
+        The fold refits of the cross-validation carry a Gaussian prior at the full fit,
+        this many of its standard errors wide, on the globals and the effect's fields
+        (0: none). Half the runs of a small campaign leave directions of the model
+        undetermined; unanchored, a fold refit drifts along them wherever its training
+        runs do not care, and the held-out score measures that drift, not the model
+        (seen: a hysteresis fold refit walking from 0.61 to the bound -0.9 for 0.7 of
+        training chi-square, then predicting the withheld run 3800 noise units worse; a
+        base-like candidate 1200 worse than the base from the globals alone). Three
+        standard errors weigh the full fit at a ninth of its information: the withheld
+        runs' share of a fold model stays below a tenth.
     """
 
     candidates: tuple[str, ...] | None = None
@@ -119,6 +130,7 @@ class GapSettings:
     use_steps: bool = True
     second_round: bool = True
     horizons: tuple[float, ...] = (0.4, 1.0)
+    fold_anchor: float = 3.0
 
     def __post_init__(self) -> None:
         if self.candidates is not None:
@@ -295,6 +307,14 @@ class GapDiagnosis:
         findings, channels = localise(data, base_res, min_ratio=s.min_ratio, alpha=s.alpha)
         top = next((f for f in findings if f.significant), None)
         rnd = self._round(data, tables, theta, base_full, None, testable, splits, colour, top, map)
+        better = _better_base(data, tables, base_full, base_res, rnd.full, s.min_gain * colour, 3 * s.max_nfev, map)
+        if better is not None:
+            say("a candidate's path found a better base fit: the round again from it")
+            base_full = better
+            base_res = residuals_by_run(data, tables, base_full)
+            findings, channels = localise(data, base_res, min_ratio=s.min_ratio, alpha=s.alpha)
+            top = next((f for f in findings if f.significant), None)
+            rnd = self._round(data, tables, theta, base_full, None, testable, splits, colour, top, map)
         full, held, scores, aff_gap, affected = rnd.full, rnd.held, rnd.scores, rnd.aff_gap, rnd.affected
         base_ho = held.get(None, {})
         chi_b = float(sum(np.sum(v ** 2) for v in base_ho.values()))
@@ -420,11 +440,12 @@ class GapDiagnosis:
         # (candidate, fold) refits and held-out evaluation
         cv = [n for n in names if not full[n].floored]
         cv_tasks = [Task(n, k, tr, te, full[n].theta, dict(full[n].values), full[n].ics, s.fold_nfev,
-                         warm_shifts=full[n].shifts, fixed=fixed)
+                         warm_shifts=full[n].shifts, fixed=fixed, anchor=full[n].anchor(s.fold_anchor, colour))
                     for n in cv for k, (tr, te) in enumerate(splits)]
         if base_held is None:
             cv_tasks = [Task(None, k, tr, te, base_fit.theta, {}, base_fit.ics, s.fold_nfev,
-                             warm_shifts=base_fit.shifts) for k, (tr, te) in enumerate(splits)] + cv_tasks
+                             warm_shifts=base_fit.shifts, anchor=base_fit.anchor(s.fold_anchor, colour))
+                        for k, (tr, te) in enumerate(splits)] + cv_tasks
         held: dict[str | None, dict[str, np.ndarray]] = {}
         for r in run_tasks(cv_tasks, data, tables, map):
             held.setdefault(r.task.effect, {}).update(r.heldout)
@@ -517,6 +538,44 @@ def _settings_dict(s: GapSettings) -> dict[str, Any]:
     d = asdict(s)
     d["candidates"] = list(s.candidates) if s.candidates is not None else None
     return d
+
+
+def _better_base(data: GapData, tables: StaticTables, base: Any, base_res: Mapping[str, np.ndarray],
+                 full: Mapping[str, Any], margin: float, max_nfev: int,
+                 map: Callable[..., Iterable[Any]]) -> Any | None:
+    """A better fit of the base model than ``base``, from the candidates' full fits.
+
+    Each candidate's fit starts three ways (warm, through the horizons, from a scan) and
+    can reach a basin of the globals and initial conditions that the base's own fit
+    missed; with its effect set to zero it is then a base model better than ``base``,
+    and the candidate's whole chi-square "gain" (and its LR p) is the basin's, not the
+    effect's (seen: a Coulomb torque of 2e-6 N m with LR p 1e-66 and 535 noise units of
+    held-out gain; the base's own fit had converged, 400 chi-square units higher). So
+    every candidate's fit is evaluated with its effect removed, and the best one, when
+    it beats ``base`` by more than ``margin`` [chi-square units], is refitted as the
+    base (warm). None when no candidate's path is better.
+    """
+    from ftbsysid.gap.refit import RefitResult
+
+    def chi2(r: Mapping[str, np.ndarray]) -> float:
+        return float(sum(np.sum(v ** 2) for v in r.values()))
+
+    c_base = chi2(base_res)
+    best, c_best = None, c_base - margin
+    for f in full.values():
+        if f.floored:
+            continue
+        nil = RefitResult(None, f.theta, {}, f.ics, f.chi2, f.n, f.n_params, np.zeros((0, 0)), True, 0, f.shifts,
+                          fixed=dict(f.fixed))
+        c = chi2(residuals_by_run(data, tables, nil))
+        if np.isfinite(c) and c < c_best:
+            best, c_best = nil, c
+    if best is None:
+        return None
+    task = Task(None, -1, data.run_ids, (), best.theta, {}, best.ics, max_nfev, warm_shifts=best.shifts,
+                fixed=dict(base.fixed))
+    new = run_tasks([task], data, tables, map)[0].fit
+    return new if new.chi2 < base.chi2 - margin else None
 
 
 def _affected_runs(data: GapData, tables: StaticTables, fit: Any, name: str,

@@ -158,6 +158,9 @@ class RefitResult:
         Fitted parameters (globals + effect + initial conditions).
     cov_effect : ndarray
         White-noise covariance of the effect fields (unscaled by colour).
+    cov_model : ndarray
+        White-noise covariance of the fitted globals and effect fields, in the order of
+        ``model_names`` (the initial conditions marginalised).
     converged : bool
     nfev : int
     shifts : dict
@@ -183,6 +186,20 @@ class RefitResult:
     shifts: Mapping[str, float] = field(default_factory=dict)
     floored: bool = False
     fixed: Mapping[str, float] = field(default_factory=dict)
+    cov_model: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    model_names: tuple[str, ...] = ()
+
+    def anchor(self, inflate: float, colour: float = 1.0) -> dict[str, tuple[float, float]]:
+        """A prior at this fit for refits of a part of its runs: name -> (value, inflate
+        x its standard error, scaled by the residuals' colour) over the fitted globals and
+        effect fields (see ``GapSettings.fold_anchor``)."""
+        if not (inflate > 0) or not np.isfinite(inflate) or self.cov_model.shape[0] != len(self.model_names):
+            return {}
+        vals = {**{n: float(self.theta[PACKED_NAMES.index(n)]) for n in self.model_names if n in PACKED_NAMES},
+                **{k: float(v) for k, v in self.values.items()}}
+        sd = np.sqrt(np.clip(np.diag(self.cov_model), 0.0, None) * max(colour, 1.0))
+        return {n: (vals[n], inflate * float(s)) for n, s in zip(self.model_names, sd)
+                if n in vals and np.isfinite(s) and s > 0}
 
     def effects(self) -> Effects:
         vals = {**dict(self.fixed), **dict(self.values)}
@@ -194,7 +211,7 @@ class GapProblem:
 
     def __init__(self, data: GapData, tables: StaticTables, theta: np.ndarray, effect: str | None,
                  vary: Sequence[str], effect_values: Mapping[str, float] | None = None,
-                 clock_offsets: bool = True):
+                 clock_offsets: bool = True, anchor: Mapping[str, tuple[float, float]] | None = None):
         self.data = data
         self.tables = tables
         self.theta0 = np.array(theta, float)
@@ -212,6 +229,12 @@ class GapProblem:
         self.n_s = self.prob.n_s if self.nf else 0
         self.i_s = self.n_g + self.n_e + 4 * self.nf
         self.n_x = self.i_s + self.n_s
+        # anchor rows (x_j - mu_j) / s_j on globals and effect fields (see refit's anchor)
+        names = self.vary_names + self.efields
+        a = {n: v for n, v in (anchor or {}).items() if n in names and np.isfinite(v[1]) and v[1] > 0}
+        self.i_a = np.array([names.index(n) for n in a], int)
+        self.a_mu = np.array([float(v[0]) for v in a.values()])
+        self.a_sig = np.array([float(v[1]) for v in a.values()])
 
     # -- x <-> pieces ----------------------------------------------------------------
     def split(self, x: np.ndarray) -> tuple[np.ndarray, Effects, np.ndarray]:
@@ -288,7 +311,12 @@ class GapProblem:
             parts.append(self.step_residual(th, eff).ravel())
         if self.n_s:
             parts.append(self.prior_residuals(x))
+        if self.i_a.size:
+            parts.append(self.anchor_residuals(x))
         return np.concatenate(parts) if parts else np.zeros(0)
+
+    def anchor_residuals(self, x: np.ndarray) -> np.ndarray:
+        return (x[self.i_a] - self.a_mu) / self.a_sig
 
     @property
     def n_data(self) -> int:
@@ -302,7 +330,8 @@ class GapProblem:
         nfree = self.prob.y.size if self.nf else 0
         r_free = self.free_residual(th, eff, ic, s).ravel() if self.nf else np.zeros(0)
         r_step = self.step_residual(th, eff).ravel()
-        J = np.zeros((nfree + r_step.size + self.n_s, self.n_x))
+        J = np.zeros((nfree + r_step.size + self.n_s + self.i_a.size, self.n_x))
+        J[nfree + r_step.size + self.n_s + np.arange(self.i_a.size), self.i_a] = 1.0 / self.a_sig
         if self.nf and self.n_g:
             thetas = np.repeat(th[None, :], self.n_g, axis=0)
             for j, idx in enumerate(self.vary):
@@ -446,7 +475,8 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
           ics: Mapping[str, Any] | None = None, start: Mapping[str, float] | None = None,
           max_nfev: int = 20, vary: Sequence[str] | None = None, fix_globals: bool = False,
           horizons: Sequence[float] = (1.0,), shifts: Mapping[str, float] | None = None,
-          clock_offsets: bool = True, fixed: Mapping[str, float] | None = None) -> RefitResult:
+          clock_offsets: bool = True, fixed: Mapping[str, float] | None = None,
+          anchor: Mapping[str, tuple[float, float]] | None = None) -> RefitResult:
     """Refit the base model (``effect=None``) or the base model plus ``effect`` to ``data``.
 
     Parameters
@@ -482,6 +512,10 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
         in the right basin); the last is always the whole run.
     fixed : mapping, optional
         Fields of other effects held in the model at these values [their units].
+    anchor : mapping, optional
+        name -> (mu, sigma): a Gaussian prior on fitted globals and effect fields [their
+        units]. The cross-validation's fold refits are anchored at the full fit (see
+        ``GapSettings.fold_anchor``). Its rows are not in the returned ``chi2``.
     """
     horizons = tuple(h for h in horizons if h < 1.0) + (1.0,)
     if len(horizons) > 1 and data.free:
@@ -492,10 +526,12 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
         for h in horizons[:-1]:
             head = GapData(tuple(d.head(h) for d in data.free), data.step, data.free_noise)
             r = refit(head, tables, th, effect, ics=x_ics, start=vals or None, max_nfev=max_nfev, vary=vary,
-                      fix_globals=fix_globals, shifts=x_s, clock_offsets=clock_offsets, fixed=fixed)
+                      fix_globals=fix_globals, shifts=x_s, clock_offsets=clock_offsets, fixed=fixed,
+                      anchor=anchor)
             th, x_ics, vals, x_s = r.theta, dict(r.ics), dict(r.values), dict(r.shifts)
         return refit(data, tables, th, effect, ics=x_ics, start=vals or None, max_nfev=max_nfev, vary=vary,
-                     fix_globals=fix_globals, shifts=x_s, clock_offsets=clock_offsets, fixed=fixed)
+                     fix_globals=fix_globals, shifts=x_s, clock_offsets=clock_offsets, fixed=fixed,
+                     anchor=anchor)
     theta = pack_params(base) if isinstance(base, ModelParams) else np.asarray(base, float)
     vary = () if fix_globals else tuple(vary if vary is not None else _vary_for(data))
     efields = effect_fields(effect)
@@ -503,7 +539,8 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
     evals.update(start or {})
     preset = {**dict(fixed or {}), **(evals if fix_globals else {})}  # effect fields not fitted
     prob = GapProblem(data, tables, theta, None if fix_globals else effect, vary,
-                      effect_values=preset or None, clock_offsets=clock_offsets)
+                      effect_values=preset or None, clock_offsets=clock_offsets,
+                      anchor=None if fix_globals else anchor)
     P = default_parameters(ModelParams(**{n: float(v) for n, v in zip(PACKED_NAMES, theta)}))
     lo = [P[n].min for n in vary]
     hi = [P[n].max for n in vary]
@@ -548,16 +585,15 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
     x = sol.x
     th, eff, ic = prob.split(x)
     sh = prob.shifts(x)
-    r = sol.fun
-    cov_e = np.zeros((len(efields), len(efields)))
-    if efields and not fix_globals:
-        J = sol.jac
+    r = sol.fun[: sol.fun.size - prob.i_a.size]  # the anchor's rows are not data
+    nm = prob.n_g + prob.n_e
+    cov_m = np.zeros((nm, nm))
+    if nm and not fix_globals:
         try:
-            C = np.linalg.pinv(_gram(J)[0])
-            ie = np.arange(prob.n_g, prob.n_g + prob.n_e)
-            cov_e = C[np.ix_(ie, ie)]
+            cov_m = np.linalg.pinv(_gram(sol.jac)[0])[:nm, :nm]
         except np.linalg.LinAlgError:
-            cov_e = np.full((len(efields), len(efields)), np.nan)
+            cov_m = np.full((nm, nm), np.nan)
+    cov_e = cov_m[prob.n_g:, prob.n_g:]
     values = {f: float(getattr(eff, f)) for f in efields} if not fix_globals else {f: float(evals[f]) for f in efields}
     return RefitResult(
         effect=effect, theta=th, values=values,
@@ -565,7 +601,7 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
         chi2=float(r @ r), n=int(prob.n_data), n_params=int(prob.n_x), cov_effect=cov_e,
         converged=bool(sol.status > 0), nfev=int(sol.nfev),
         shifts={d.run_id: float(sh[i]) for i, d in enumerate(data.free) if i < sh.size},
-        fixed=dict(fixed or {}),
+        fixed=dict(fixed or {}), cov_model=cov_m, model_names=tuple(vary) + tuple(efields),
     )
 
 

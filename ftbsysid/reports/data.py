@@ -96,7 +96,7 @@ def free_histories(free: Any, runs: Sequence[Any], tables: Any = None, effects: 
     out = []
     for d in prepare_free_runs(runs, outputs):
         ic = free.initial_conditions.get(d.run_id, tuple(d.x0))
-        x0 = initial_state(free.params, tb, ic[0], ic[1], ic[2], ic[3], float(d.cmu[0]))
+        x0 = initial_state(free.params, tb, ic[0], ic[1], ic[2], ic[3], d.cmu0)
         tr = simulate(free.params, tb, d.t, d.cmu, x0, effects=effects)
         sim = np.column_stack([getattr(tr, _SIM_COLUMN[k]) for k in outputs])
         s = offsets.get(d.run_id)

@@ -46,3 +46,25 @@ def test_a_run_with_other_noise_or_another_blowing_level_keeps_its_own_floor():
     sig, recs = _records(rng, [1.0, 1.0], n=30)
     out = pooled_sigma(sig, recs, [0.0, 0.0])
     assert all(np.array_equal(o, s) for o, s in zip(out, sig))
+
+
+def test_step_floor_uses_the_settled_hold_too(null_campaign):
+    """A step run's floor rests on the record before the step (about its mean) and on the
+    settled part from ``SETTLED_S`` after it (about its linear trend): together some three
+    times the pre-step samples, and with those degrees of freedom the floor is their
+    pooled scatter (before pooling over runs, which a single run with its own noise keeps)."""
+    import ftbsysid
+    from ftbsysid.gap.data import SETTLED_S, gap_data
+
+    data = gap_data(ftbsysid.load_campaign(null_campaign))
+    assert data.step
+    for s in data.step:
+        n_pre = int(np.sum(s.t < s.t_step - 0.002))
+        n_set = int(np.sum(s.t >= s.t_step + SETTLED_S))
+        assert len(s.noise) >= n_pre - 5 + n_set and n_set > n_pre
+        pre, settled = s.noise[: len(s.noise) - n_set], s.noise[len(s.noise) - n_set:]
+        assert np.allclose(pre.mean(axis=0), 0.0, atol=1e-3 * s.sigma.max())
+        k = np.arange(n_set)
+        assert np.allclose(np.polyfit(k, settled, 1)[0], 0.0, atol=1e-6 * s.sigma.max())
+        own = np.sqrt(np.sum(s.noise ** 2, axis=0) / (len(s.noise) - 3))
+        assert np.all(np.abs(s.sigma / own - 1.0) < 0.1)  # pooled over runs: within the runs' scatter

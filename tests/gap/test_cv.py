@@ -1,0 +1,78 @@
+"""The cross-validation's fold refits (anchored at the full fit) and the base fit that a
+candidate's path can improve on.
+
+Both come from the blind bench (2026-12-13, aero_hysteresis seed 1: truth 0.64 / -0.46):
+a fold refit on two free runs walked the hysteresis from 0.61 to the bound -0.9 for 0.7
+of training chi-square and predicted the withheld run 3800 noise units worse, and a
+Coulomb torque fitted to 2e-6 N m "won" 400 chi-square units (LR p 1e-66) because its
+start path found a better basin of the base model than the base's own fit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import ftbsysid
+from ftbsysid.datasets import load_truth
+from ftbsysid.gap.data import gap_data
+from ftbsysid.gap.diagnose import _better_base
+from ftbsysid.gap.refit import refit, residuals_by_run
+from ftbsysid.model.params import PACKED_NAMES, pack_params
+
+TAU = PACKED_NAMES.index("tau_phi")
+
+
+@pytest.fixture(scope="module")
+def null_data(null_campaign):
+    camp = ftbsysid.load_campaign(null_campaign)
+    truth = load_truth(null_campaign)
+    return gap_data(camp), truth.tables(), pack_params(truth.spec.model)
+
+
+def test_anchor_holds_where_asked_and_yields_to_the_data(null_data):
+    """A prior N(mu, s) on tau_phi: with s a thousandth of the data's own standard error
+    the refit stays within 3 s of mu (the data's pull moves it by about s^2 / se^2 of
+    the distance); with s a thousand times the standard error the data win and tau_phi
+    returns to the truth within 3 of its standard errors. The anchor's rows are not in
+    ``chi2``."""
+    data, tables, theta = null_data
+    free = refit(data, tables, theta, None, max_nfev=20)
+    se = float(np.sqrt(free.cov_model[free.model_names.index("tau_phi"), free.model_names.index("tau_phi")]))
+    assert 0 < se < 0.1 * theta[TAU]
+    mu = 1.3 * theta[TAU]
+    tight = refit(data, tables, theta, None, max_nfev=20, anchor={"tau_phi": (mu, 1e-3 * se)})
+    assert abs(tight.theta[TAU] - mu) < 3e-3 * se
+    chi_data = sum(float(np.sum(v ** 2)) for v in residuals_by_run(data, tables, tight).values())
+    clock = sum((tight.shifts.get(d.run_id, 0.0) / d.clock_sigma) ** 2 for d in data.free)  # its prior's rows
+    assert tight.chi2 == pytest.approx(chi_data + clock, rel=1e-6)
+    loose = refit(data, tables, theta, None, max_nfev=20, anchor={"tau_phi": (mu, 1e3 * se)})
+    assert abs(loose.theta[TAU] - theta[TAU]) < 3 * se
+    # the fold anchor of a fit: its values, inflate x its standard errors
+    a = free.anchor(3.0)
+    assert a["tau_phi"] == pytest.approx((free.theta[TAU], 3.0 * se))
+    assert set(a) == set(free.model_names)
+    assert free.anchor(0.0) == {}
+
+
+def test_a_better_basin_found_by_a_candidate_becomes_the_base(null_data):
+    """A base fit stopped after one iteration from tau_phi 40 % off, and a candidate's
+    fit of an effect that came out nil from the converged point: the candidate's path,
+    with the effect removed, is the better base (refitted, chi-square lower by more
+    than the margin); from the converged base there is nothing better to find."""
+    data, tables, theta = null_data
+    off = theta.copy()
+    off[TAU] *= 1.4
+    short = refit(data, tables, off, None, max_nfev=1)
+    good = refit(data, tables, theta, None, max_nfev=20)
+    assert short.chi2 > good.chi2 + 100
+    nil = dataclasses.replace(good, effect="coulomb_friction_gamma", values={"coulomb_gamma": 0.0})
+    res = residuals_by_run(data, tables, short)
+    better = _better_base(data, tables, short, res, {"coulomb_friction_gamma": nil}, 10.0, 20, map)
+    assert better is not None and better.effect is None
+    assert better.chi2 < short.chi2 - 10.0
+    assert better.chi2 == pytest.approx(good.chi2, abs=20.0)
+    assert _better_base(data, tables, good, residuals_by_run(data, tables, good),
+                        {"coulomb_friction_gamma": nil}, 10.0, 20, map) is None
