@@ -11,8 +11,8 @@ Two kinds of record carry the model's errors:
   table's level at that attitude.
 
 The noise floor comes from the data: the locked record before release (free runs),
-the records before the step and once it has settled (step runs), pooled over the runs of one blowing level whose
-records agree (:func:`pooled_sigma`). Never from the generator's settings. For the free
+the records before the step and once it has settled (step runs), pooled over the runs
+of one blowing level whose records agree (:func:`pooled_sigma`). Never from the generator's settings. For the free
 runs it is the standard deviation of the locked record about its linear trend, not the
 free fit's second-difference estimate: the reader's anti-alias boxcar and the resampling
 of the suspension channel onto the acquisition clock colour that channel's noise, and
@@ -117,6 +117,14 @@ class GapData:
                        tuple(self.free_noise[i] for i in fi) if self.free_noise else ())
 
 
+def _detrended(arr: np.ndarray) -> np.ndarray:
+    """(n, c) record about its linear trend (about its mean below 3 samples)."""
+    if len(arr) < 3:
+        return arr - arr.mean(axis=0) if len(arr) else arr
+    k = np.arange(len(arr), dtype=float)
+    return arr - np.polyval(np.polyfit(k, arr, 1), k[:, None])
+
+
 def _step_data(run: Any) -> StepRunData:
     from ftbsysid.fits.step import StepFit
 
@@ -137,8 +145,7 @@ def _step_data(run: Any) -> StepRunData:
     # bench's six step runs, which alone is a fifth of a 20 ms dead time's whole gap
     settled = y[sd.t >= sd.t_step + SETTLED_S]
     if len(settled) >= 50 and len(noise) >= 10:
-        k = np.arange(len(settled), dtype=float)
-        settled = settled - np.polyval(np.polyfit(k, settled, 1), k[:, None])
+        settled = _detrended(settled)
         dof = (len(noise) - 1) + (len(settled) - 2)
         sig = np.maximum(np.sqrt((np.sum(noise ** 2, axis=0) + np.sum(settled ** 2, axis=0)) / dof), 1e-12)
         noise = np.vstack([noise, settled])
@@ -165,10 +172,7 @@ def gap_data(campaign: Any, use_steps: bool = True) -> GapData:
             arr = arr[np.all(np.isfinite(arr), axis=1)]
         except KeyError:
             arr = np.zeros((0, len(FREE_COLUMNS)))
-        if len(arr):
-            t = np.arange(len(arr), dtype=float)
-            arr = arr - np.polyval(np.polyfit(t, arr, 1), t[:, None]) if len(arr) >= 3 else arr - arr.mean(axis=0)
-        noise.append(arr)
+        noise.append(_detrended(arr))
     # the noise floor of each free run: the locked record's variance (see module doc)
     free = [replace(d, sigma=np.where(np.std(nz, axis=0, ddof=2) > 0, np.std(nz, axis=0, ddof=2), d.sigma))
             if len(nz) >= 50 else d for d, nz in zip(free, noise)]
