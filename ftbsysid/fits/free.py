@@ -175,8 +175,12 @@ def _noise(x: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6.0))
 
 
-def prepare_free_runs(runs: Sequence[Any], outputs: Sequence[str] = ("phi", "gamma")) -> list[FreeRunData]:
-    """Free segments of ``runs`` (``kind`` free or closed_loop) as :class:`FreeRunData`."""
+def prepare_free_runs(runs: Sequence[Any], outputs: Sequence[str] = ("phi", "gamma"),
+                      maskable: Sequence[str] = ()) -> list[FreeRunData]:
+    """Free segments of ``runs`` (``kind`` free or closed_loop) as :class:`FreeRunData`.
+
+    Masked (NaN) samples of an output are an error, except in the ``maskable`` outputs,
+    where they stay NaN (the caller gives them no weight)."""
     out = []
     for run in runs:
         if run.kind not in ("free", "closed_loop"):
@@ -196,7 +200,8 @@ def prepare_free_runs(runs: Sequence[Any], outputs: Sequence[str] = ("phi", "gam
             raise FreeFitError(f"{run.meta.path}: run {run.run_id}: {jump.size} gap(s) in time in the free "
                                f"segment (first after t={t[jump[0]]:.4f} s); the free fit needs uniform sampling")
         y = np.column_stack([seg[k].to_numpy(float) for k in outputs])
-        bad = ~np.all(np.isfinite(y), axis=1)
+        strict = [i for i, k in enumerate(outputs) if k not in maskable]
+        bad = ~np.all(np.isfinite(y[:, strict]), axis=1)
         if bad.any():
             raise FreeFitError(f"{run.meta.path}: run {run.run_id}: {int(bad.sum())} masked (NaN) samples of "
                                f"{', '.join(outputs)} in the free segment (first at t={t[bad][0]:.4f} s; "

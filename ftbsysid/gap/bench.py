@@ -50,7 +50,7 @@ import numpy as np
 
 from ftbsysid.model.effects import EFFECTS
 
-_FREE = frozenset({"phi", "gamma", "M_gamma_free"})
+_FREE = frozenset({"phi", "gamma", "M_gamma_free", "gamma_dd"})
 _STEP = frozenset({"M_phi", "M_gamma"})
 
 #: Where each effect must show: (channels, region keys or None for any region of those
@@ -87,9 +87,6 @@ NOT_INJECTED: dict[str, str] = {
     "static_extrapolation": (
         "the generator's truth tables span phi -110..110 deg and gamma -35..35 deg, beyond the rig's stops "
         "(105 deg, 30 deg): the bend, defined beyond the tables' range, never acts on a simulated run"),
-    "accel_scale": (
-        "the diagnosis compares phi, gamma and the step moments, not the gamma_dd accelerometer; it reports the "
-        "effect as untestable (the generator does inject it)"),
 }
 
 #: Two-effect campaigns run by ``pairs=True``: effects on different channels and on the

@@ -60,7 +60,7 @@ def testability(name: str, data: GapData, tables: StaticTables) -> str | None:
     gams = np.concatenate([d.eq.get("gamma", d.y[:, 1]) for d in free]) if free else np.zeros(0)
     needs_free = {"coulomb_friction_roll", "coulomb_friction_gamma", "tubing_stiffness_roll",
                   "cancellation_inertia", "cancellation_gravity", "cancellation_delay", "sensor_lag",
-                  "aero_hysteresis", "static_extrapolation", "blowing_dependent_damping"}
+                  "aero_hysteresis", "static_extrapolation", "blowing_dependent_damping", "accel_scale"}
     if name in needs_free and not free:
         return "no free runs: the effect acts on the free motion only"
     if name == "tubing_stiffness_roll":
@@ -80,9 +80,6 @@ def testability(name: str, data: GapData, tables: StaticTables) -> str | None:
         return "no free run with blowing on: damping that depends on C_mu cannot show"
     if name in ("blowing_dead_time", "blowing_second_order") and not (has_steps or cmu_changes):
         return "no step runs and no free run with a change of blowing: the blowing transient is never seen"
-    if name == "accel_scale":
-        return ("the diagnosis compares phi, gamma and the step moments; the gamma_dd accelerometer is not "
-                "among them (its scale error leaves them unchanged)")
     return None
 
 

@@ -36,10 +36,20 @@ from ftbsysid.fits.free import FreeRunData, prepare_free_runs
 #: separates what the suspension does (a residual inertia, gravity, delay of the motor's
 #: cancellation) from an aerodynamic derivative (D_gdd, D_gd) that moves phi and gamma
 #: the same way; in phi and gamma alone a residual inertia is absorbed by D_gdd.
-FREE_CHANNELS = ("phi", "gamma", "M_gamma_free")
+#: The suspension's accelerometer (``gamma_dd``) is compared too: it is the only record
+#: of the motion that no potentiometer lag delays and that an accelerometer's scale error
+#: alone changes, so a sensor's dynamics or calibration show against the other channels.
+FREE_CHANNELS = ("phi", "gamma", "M_gamma_free", "gamma_dd")
 #: The run columns those channels are read from.
-FREE_COLUMNS = ("phi", "gamma", "M_gamma")
+FREE_COLUMNS = ("phi", "gamma", "M_gamma", "gamma_dd")
 STEP_CHANNELS = ("M_phi", "M_gamma")
+#: The free runs are compared from this long after release [s]: gamma_dd steps at
+#: release (the lock lets go of a model out of equilibrium), and the reader's boxcar and
+#: interpolation (and any analogue filter of the rig) smear that step over a few samples
+#: whose value hangs on where in the sample the release fell (seen: the first sample 16
+#: noise units off under the true model, in one of four free runs). The initial
+#: conditions are fitted, so starting a few samples later loses nothing else.
+ACCEL_RELEASE_S = 0.005
 #: After this long past the step a step run is settled: a hold at the new blowing level,
 #: whose scatter about its own trend is noise floor too [s].
 SETTLED_S = 0.5
@@ -97,8 +107,8 @@ class GapData:
     free : tuple of FreeRunData
     step : tuple of StepRunData
     free_noise : tuple of ndarray
-        Per free run, the (n, 3) locked record before release (phi, gamma, M_gamma)
-        about its linear trend [rad, rad, N m], for the noise floor and its spectrum
+        Per free run, the (n, 4) locked record before release (phi, gamma, M_gamma, gamma_dd)
+        about its linear trend [rad, rad, N m, rad/s^2], for the noise floor and its spectrum
         (may have zero rows).
     """
 
@@ -123,6 +133,17 @@ def _detrended(arr: np.ndarray) -> np.ndarray:
         return arr - arr.mean(axis=0) if len(arr) else arr
     k = np.arange(len(arr), dtype=float)
     return arr - np.polyval(np.polyfit(k, arr, 1), k[:, None])
+
+
+def _after_release(d: FreeRunData, skip: float) -> FreeRunData:
+    """``d`` from ``skip`` after release on, its clock restarted there [s]."""
+    k = int(np.searchsorted(d.t, skip - 1e-9))
+    if k == 0 or d.t.size - k < 100:
+        return d
+    t0 = float(d.t[k])
+    return replace(d, t0=d.t0 + t0, t=d.t[k:] - t0, y=d.y[k:], cmu=d.cmu[k:],
+                   eq={c: v[k:] for c, v in d.eq.items()},
+                   t_stop=None if d.t_stop is None else d.t_stop - t0)
 
 
 def _step_data(run: Any) -> StepRunData:
@@ -163,7 +184,8 @@ def gap_data(campaign: Any, use_steps: bool = True) -> GapData:
         When the campaign has neither free nor usable step runs.
     """
     runs = list(getattr(campaign, "free", ())) + list(getattr(campaign, "closed_loop", ()) or ())
-    free = prepare_free_runs(runs, FREE_COLUMNS) if runs else []
+    # an accelerometer that clipped leaves gaps in gamma_dd only: those samples get no weight
+    free = prepare_free_runs(runs, FREE_COLUMNS, maskable=("gamma_dd",)) if runs else []
     noise = []
     for run in runs:
         try:
@@ -173,6 +195,7 @@ def gap_data(campaign: Any, use_steps: bool = True) -> GapData:
         except KeyError:
             arr = np.zeros((0, len(FREE_COLUMNS)))
         noise.append(_detrended(arr))
+    free = [_after_release(d, ACCEL_RELEASE_S) for d in free]
     # the noise floor of each free run: the locked record's variance (see module doc)
     free = [replace(d, sigma=np.where(np.std(nz, axis=0, ddof=2) > 0, np.std(nz, axis=0, ddof=2), d.sigma))
             if len(nz) >= 50 else d for d, nz in zip(free, noise)]

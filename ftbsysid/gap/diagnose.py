@@ -478,7 +478,8 @@ class GapDiagnosis:
             f = full[n]
             lr = (base_fit.chi2 - f.chi2) / colour
             p, note = p_value(n, lr, k)
-            closed = _closed(data, {r: v for r, v in base_ho.items() if r in aff}, {r: v for r, v in ho.items() if r in aff})
+            closed = _closed(data, {r: v for r, v in base_ho.items() if r in aff},
+                             {r: v for r, v in ho.items() if r in aff}, colour)
             shrink = _region_shrink(data, base_ho, ho, top) if top else None
             est = param_estimates(f, colour)
             # the fitted magnitude must be resolved (|value| >= min_z sigma in one field at
@@ -595,11 +596,21 @@ def _affected_runs(data: GapData, tables: StaticTables, fit: Any, name: str,
     return {k for k in r0 if np.nanmax(np.abs(r0[k] - r1[k])) > threshold}
 
 
-def _closed(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[str, np.ndarray]) -> float:
-    """Fraction of the held-out gap above noise closed, over the channels the candidate
-    improves (a channel it does not touch would only dilute the figure)."""
+def _closed(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[str, np.ndarray],
+            colour: float = 1.0, z: float = 2.0) -> float:
+    """Fraction of the held-out gap above noise closed, over the channels where the
+    candidate lowers the held-out chi-square demonstrably.
+
+    A channel counts when its gain ``sb - sa`` exceeds ``z`` standard deviations of a
+    paired difference on the same samples (``2 sqrt(colour sum (b - a)^2)``, as for the
+    ties): a channel the candidate does not demonstrably change would add only its floor
+    error to the gap (the floor of some 3600 coloured samples is uncertain by some 100
+    chi-square units, of the order of a small effect's whole gap). Where a channel's
+    gain exceeds its gap above the measured floor (the candidate goes below it), the floor
+    was high by at least the difference: the gap there is taken as the gain (closed).
+    """
     gain = gap = 0.0
-    for run_ids, sl in (([d.run_id for d in data.free], None), ([s.run_id for s in data.step], None)):
+    for run_ids in ([d.run_id for d in data.free], [s.run_id for s in data.step]):
         ids = [r for r in run_ids if r in before and r in after]
         if not ids:
             continue
@@ -608,10 +619,12 @@ def _closed(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[str,
             a = [after[r][:, c] for r in ids]
             sb = float(sum(np.sum(x ** 2) for x in b))
             sa = float(sum(np.sum(x ** 2) for x in a))
+            d2 = float(sum(np.sum((x - y) ** 2) for x, y in zip(b, a)))
             n = sum(x.size for x in b)
-            if sb > sa and sb > n:
-                gain += sb - sa
-                gap += sb - n
+            g = sb - sa
+            if g > 0 and g > z * 2.0 * math.sqrt(max(colour, 1.0) * d2):
+                gain += g
+                gap += max(sb - n, g)
     return float(min(gain / gap, 1.0)) if gap > 0 else 0.0
 
 

@@ -132,6 +132,21 @@ def scan_start(data: GapData, tables: StaticTables, theta: np.ndarray, name: str
     return dict(best or effect_start(name)), float(best_c)
 
 
+_I_GDD = FREE_COLUMNS.index("gamma_dd")
+
+
+def _has_sensor_effects(eff: Effects) -> bool:
+    return eff.sensor_lag > 0.0 or eff.accel_scale != 0.0
+
+
+def _sensed(eff: Effects, t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(n, 4) outputs of one run as the sensors report them (potentiometer lag on phi and
+    gamma, accelerometer scale on gamma_dd; the balance moment is untouched)."""
+    out = np.array(y, float, copy=True)
+    out[:, 0], out[:, 1], out[:, _I_GDD] = apply_sensor_effects(eff, t, y[:, 0], y[:, 1], y[:, _I_GDD])
+    return out
+
+
 def _effect_scale(f: str, name: str) -> float:
     typ = dict(EFFECTS[name].typical)
     return max(abs(typ.get(f, 1.0)), 1e-6)
@@ -223,6 +238,12 @@ class GapProblem:
         self.nf = len(data.free)
         self.prob = (_Problem(list(data.free), tables, self.theta0, self.vary, FREE_COLUMNS, [], 0,
                               Effects().kernel_array(), clock_offsets=clock_offsets) if self.nf else None)
+        if self.nf:
+            # masked samples (a clipped accelerometer: gap_data) carry no weight
+            bad = ~np.isfinite(self.prob.y)
+            if bad.any():
+                self.prob.y = np.where(bad, 0.0, self.prob.y)
+                self.prob.w = np.where(bad, 0.0, self.prob.w)
         self.pk = tables.packed()
         self.n_g = len(self.vary)
         self.n_e = len(self.efields)
@@ -257,19 +278,17 @@ class GapProblem:
     # -- model outputs -----------------------------------------------------------------
     def free_outputs(self, th: np.ndarray, eff: Effects, ic: np.ndarray, thetas: np.ndarray | None = None,
                      shifts: np.ndarray | None = None) -> np.ndarray:
-        """(m, N_total, 3) predicted phi, gamma, M_gamma (sensor effects applied, then the clock
+        """(m, N_total, 4) predicted phi, gamma, M_gamma, gamma_dd (sensor effects applied, then the clock
         offsets ``shifts`` [s] of the suspension channel)."""
         p = self.prob
         p.eff = eff.kernel_array()
         ths = th[None, :] if thetas is None else thetas
         out = p.simulate(np.ascontiguousarray(ths), self.pk, p.x0s(ic, np.zeros(0)))
-        if eff.sensor_lag > 0.0:
+        if _has_sensor_effects(eff):
             for r in range(self.nf):
                 a, b = p.offsets[r], p.offsets[r + 1]
-                t = p.t_cat[a:b]
                 for m in range(out.shape[0]):
-                    ph, ga, _ = apply_sensor_effects(eff, t, out[m, a:b, 0], out[m, a:b, 1], out[m, a:b, 0])
-                    out[m, a:b, 0], out[m, a:b, 1] = ph, ga
+                    out[m, a:b] = _sensed(eff, p.t_cat[a:b], out[m, a:b])
         if shifts is not None and self.n_s and np.any(shifts):
             for m in range(out.shape[0]):
                 out[m] = p._shift(out[m], shifts)
@@ -366,10 +385,8 @@ class GapProblem:
                     icp = ic[r].copy()
                     icp[k] += steps[j]
                     yr = p.simulate_run(r, th, pk, p.x0_run(r, icp, np.zeros(0)))
-                    if eff.sensor_lag > 0.0:
-                        ph, ga, _ = apply_sensor_effects(eff, p.t_cat[a:b], yr[:, 0], yr[:, 1], yr[:, 0])
-                        yr = yr.copy()
-                        yr[:, 0], yr[:, 1] = ph, ga
+                    if _has_sensor_effects(eff):
+                        yr = _sensed(eff, p.t_cat[a:b], yr)
                     if self.n_s and s[r] != 0.0:
                         dt = float(p.data[r].t[1] - p.data[r].t[0])
                         yr = yr.copy()
@@ -607,7 +624,7 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
 
 def residuals_by_run(data: GapData, tables: StaticTables, fit: RefitResult) -> dict[str, np.ndarray]:
     """Normalised residuals (y - model) / sigma of every run under ``fit``: run_id ->
-    (N, 2) (free: phi, gamma over the whole free segment; step: M_phi, M_gamma over the
+    (N, c) (free: the 4 ``FREE_CHANNELS`` over the whole free segment; step: M_phi, M_gamma over the
     compared window)."""
     prob = GapProblem(data, tables, fit.theta, None, ())
     eff = fit.effects()

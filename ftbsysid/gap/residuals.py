@@ -212,7 +212,7 @@ def localise(data: GapData, residuals: Mapping[str, np.ndarray], *, min_ratio: f
             allr = np.concatenate(rs)
             summary[ch] = {"runs": group, "rms_ratio": float(np.sqrt(np.mean(allr ** 2))), "n": int(allr.size),
                            **_whiteness(rs),
-                           **(_xcorr(rs, [d.y[:, c] for d in runs]) if group == "free" else {})}
+                           **(_xcorr(rs, [np.nan_to_num(d.y[:, c]) for d in runs]) if group == "free" else {})}
     return found, summary
 
 

@@ -59,3 +59,9 @@ def big_coulomb_campaign(tmp_path_factory, small_plan):
 @pytest.fixture(scope="session")
 def gravity_dead_time_campaign(tmp_path_factory, small_plan):
     return _make(tmp_path_factory, small_plan, "gap_kg_td", {"dk_G": 0.05, "T_d": 0.02})
+
+
+@pytest.fixture(scope="session")
+def accel_campaign(tmp_path_factory, small_plan):
+    """The accelerometers read 3 % high (0.6 of the realistic range's top, 0.05)."""
+    return _make(tmp_path_factory, small_plan, "gap_acc", {"accel_scale": 0.03})

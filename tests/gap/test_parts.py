@@ -29,7 +29,7 @@ def test_untestable_effects_are_named_with_the_reason(null_data):
     assert max(abs(d.eq["phi"]).max() for d in data.free) < math.radians(40)
     assert "40 deg" in cand.testability("tubing_stiffness_roll", data, tables)
     assert "range" in cand.testability("static_extrapolation", data, tables)
-    assert "gamma_dd" in cand.testability("accel_scale", data, tables)
+    assert cand.testability("accel_scale", data, tables) is None  # the free runs' gamma_dd shows it
     assert cand.testability("blowing_dependent_damping", data, tables) is not None  # free runs unblown
     assert cand.testability("blowing_dead_time", data, tables) is None  # the step runs show it
     assert cand.testability("coulomb_friction_gamma", data, tables) is None
@@ -42,7 +42,7 @@ def test_untestable_effects_are_named_with_the_reason(null_data):
 def test_localise_finds_an_injected_residual_where_it_was_put(null_data):
     data, _ = null_data
     rng = np.random.default_rng(0)
-    nf = len(FREE_CHANNELS)  # phi, gamma, M_gamma_free
+    nf = len(FREE_CHANNELS)  # phi, gamma, M_gamma_free, gamma_dd
     res = {rid: rng.standard_normal((d.t.size, nf)) for rid, d in ((d.run_id, d) for d in data.free)}
     res.update({s.run_id: rng.standard_normal((s.win.size, 2)) for s in data.step})
     found, _ = localise(data, res)
@@ -132,3 +132,51 @@ def _fit_doc(tmp_path, folder):
     p = tmp_path / "fit.json"
     p.write_text(json.dumps({"parameters": {k: {"value": v} for k, v in m.items()}}))
     return p
+
+
+def test_gap_closed_counts_only_channels_the_candidate_demonstrably_changes():
+    """``_closed`` on constructed held-out residuals (4000 samples per channel, unit noise
+    ``e`` scaled to sum e^2 = N exactly, model errors orthogonal to it, so every chi-square
+    is exact):
+
+    * channel 0, a real gap: base ``e + m`` (sum m^2 = 500), candidate ``e + 0.1 m``:
+      closes 495 of 500;
+    * channel 1, a floor 3 % low in sd and nothing to close: base ``1.03 e`` (a "gap" of
+      0.0609 N = 243.6), candidate ``1.03 e - 0.05 u`` with u a unit noise correlated 0.039
+      with e: gain 2 x 1.03 x 0.05 x 0.039 N - 0.05^2 N = 6.1, one paired sd (2 sqrt(10) = 6.3);
+    * channel 2, a floor 2 % high: base ``0.98 e + m2`` (sum m2^2 = 120, below N in all),
+      candidate ``0.98 e``: gain 120, 5.5 paired sd.
+
+    Counting every channel that improves at all, as before, gives (495 + 6.1) / (500 +
+    243.6) = 0.67 and leaves channel 2 out; the fraction over what the candidate
+    demonstrably changes, the gap of channel 2 taken as its gain, is (495 + 120) / (500 +
+    120) = 0.992. Channel 1 alone: nothing demonstrable, 0."""
+    import types
+
+    from ftbsysid.gap.diagnose import _closed
+
+    rng = np.random.default_rng(3)
+    n = 4000
+
+    def unit_orth(e, *others):
+        v = rng.standard_normal(n)
+        for o in (e,) + others:
+            v -= (v @ o) / (o @ o) * o
+        return v * math.sqrt(n / (v @ v))
+
+    e = rng.standard_normal((n, 3))
+    e *= np.sqrt(n / np.sum(e ** 2, axis=0))
+    m = unit_orth(e[:, 0]) * math.sqrt(500 / n)
+    rho = 0.039
+    u = rho * e[:, 1] + math.sqrt(1 - rho ** 2) * unit_orth(e[:, 1])
+    m2 = unit_orth(e[:, 2]) * math.sqrt(120 / n)
+    before = np.column_stack([e[:, 0] + m, 1.03 * e[:, 1], 0.98 * e[:, 2] + m2])
+    after = np.column_stack([e[:, 0] + 0.1 * m, 1.03 * e[:, 1] - 0.05 * u, 0.98 * e[:, 2]])
+    g1 = float(np.sum(before[:, 1] ** 2) - np.sum(after[:, 1] ** 2))
+    assert 0 < g1 < 2 * 2 * math.sqrt(float(np.sum((before[:, 1] - after[:, 1]) ** 2)))  # not demonstrable
+    data = types.SimpleNamespace(free=[types.SimpleNamespace(run_id="a"), types.SimpleNamespace(run_id="b")],
+                                 step=[])
+    split = lambda x: {"a": x[: n // 2], "b": x[n // 2:]}  # noqa: E731
+    assert _closed(data, split(before), split(after)) == pytest.approx(615 / 620, abs=1e-3)
+    assert _closed(data, split(before[:, 1:2]), split(after[:, 1:2])) == 0.0
+    assert _closed(data, split(before[:, :1]), split(after[:, :1])) == pytest.approx(0.99, abs=1e-3)
