@@ -217,6 +217,11 @@ def _plan_scripts(spec: CampaignSpec, rng: np.random.Generator) -> list[_Script]
         gamma0 = spec.aero.gamma_E + rng.uniform(-p.free_init_deg, p.free_init_deg) * d
         c = p.free_cmu[i % len(p.free_cmu)] if p.free_cmu else 0.0
         scripts.append(_free_script(rid(), phi0, gamma0, c, spec, rng, t0()))
+    for j, (ph, ga) in enumerate(p.free_release_deg):
+        phi0 = (ph + rng.uniform(-1.0, 1.0)) * d
+        gamma0 = (ga + rng.uniform(-1.0, 1.0)) * d
+        c = p.free_cmu[(p.n_free + j) % len(p.free_cmu)] if p.free_cmu else 0.0
+        scripts.append(_free_script(rid(), phi0, gamma0, c, spec, rng, t0()))
     for _ in range(p.n_closed_loop):
         # about the paper's release (Fig. 13), +-1 deg so that the runs differ
         phi0 = (p.closed_loop_init_deg[0] + rng.uniform(-1.0, 1.0)) * d

@@ -162,6 +162,10 @@ class PlanSpec:
         Initial attitudes of the free runs are drawn within +- this of equilibrium [deg].
     free_cmu : tuple of float
         Fixed blowing of the free runs, cycled over the runs [-].
+    free_release_deg : tuple of (float, float)
+        (phi, gamma) release attitudes of further free runs, +-1 deg so that repeats
+        differ [deg] (e.g. beyond 40 deg of roll, where the tubing moment acts); their
+        blowing continues the cycle of ``free_cmu``.
     free_pre_s, free_max_s, free_post_s : float
         Locked time before release, longest free motion, recording after the stop [s].
     n_closed_loop : int
@@ -201,6 +205,7 @@ class PlanSpec:
     n_free: int = 6
     free_init_deg: float = 3.0
     free_cmu: tuple[float, ...] = (0.0,)
+    free_release_deg: tuple[tuple[float, float], ...] = ()
     free_pre_s: float = 0.5
     free_max_s: float = 4.0
     free_post_s: float = 0.3
@@ -211,6 +216,10 @@ class PlanSpec:
     closed_loop_rate_hz: float = 200.0
     closed_loop_cmu0: float = 0.01
     closed_loop_cmu_max: float = 0.08
+
+    def __post_init__(self) -> None:
+        if any(len(a) != 2 for a in self.free_release_deg):
+            raise ValueError("free_release_deg: each release attitude is a (phi, gamma) pair [deg]")
 
 
 @dataclass(frozen=True)
@@ -301,7 +310,8 @@ def _coerce(current: Any, value: Any, where: str) -> Any:
         if isinstance(current, tuple):
             if not isinstance(value, (list, tuple)):
                 raise ValueError("expected a list")
-            proto = current[0] if current else 0.0
+            # an empty default gives no element type: a list of lists is a tuple of pairs
+            proto = current[0] if current else ((0.0,) if value and isinstance(value[0], (list, tuple)) else 0.0)
             return tuple(_coerce(proto, v, where) for v in value)
     except (TypeError, ValueError) as e:
         raise BadSpec(f"{where}: {e}") from None

@@ -74,16 +74,18 @@ EXPECTED: dict[str, tuple[frozenset[str], frozenset[str] | None]] = {
     "accel_scale": (frozenset({"gamma_dd"}), None),
 }
 
+#: Effects that act only where a run goes, and what the bench adds to its plan for their
+#: campaigns so that the data go there: (tag, plan fields). The null case is run on each
+#: such plan too (``BenchCase.plan``), so that runs that go there are shown not to
+#: invent the effect. The bench's free runs are released within 3 deg of equilibrium and
+#: stay within |phi| < 25 deg (the divergence takes gamma to its stop first): the
+#: tubing moment beyond 40 deg of roll never acts there.
+PLAN_REACH: dict[str, tuple[str, dict[str, Any]]] = {
+    "tubing_stiffness_roll": ("roll45", {"free_release_deg": [[45.0, 0.0]]}),
+}
+
 #: Effects of the registry the bench does not inject by default, and why.
 NOT_INJECTED: dict[str, str] = {
-    "tubing_stiffness_roll": (
-        "the bench's free runs stay within |phi| < 25 deg (the divergence takes gamma to its stop first), so "
-        "the tubing moment beyond 40 deg never acts and the diagnosis rightly calls it untestable; a "
-        "closed-loop run released at phi = 45 deg would reach it, but the generator's closed-loop runs cannot "
-        "be replayed: its 200 Hz controller chatters between +-C_mu0 and the 500 Hz blowing log records the "
-        "command up to one sample late, which aliases into a bias of the mean blowing (recorded command 30 % "
-        "rms off the true one; phi, gamma rms 37 and 62 x noise in a null campaign, 1.03 and 0.93 with the "
-        "true command), so it cannot be the test"),
     "static_extrapolation": (
         "the generator's truth tables span phi -110..110 deg and gamma -35..35 deg, beyond the rig's stops "
         "(105 deg, 30 deg): the bend, defined beyond the tables' range, never acts on a simulated run"),
@@ -216,6 +218,8 @@ class BenchCase:
         Wall time of the diagnosis [s].
     error : str or None
         Set when the campaign could not be diagnosed (then the verdict is ``"error"``).
+    plan : str
+        Tag of the plan's additions (:data:`PLAN_REACH`; empty: the bench plan).
     """
 
     injected: tuple[str, ...]
@@ -238,10 +242,12 @@ class BenchCase:
     fitted: Mapping[str, Any] = field(default_factory=dict)
     seconds: float = 0.0
     error: str | None = None
+    plan: str = ""
 
     @property
     def label(self) -> str:
-        return "+".join(self.injected) if self.injected else "none"
+        lab = "+".join(self.injected) if self.injected else "none"
+        return f"{lab}@{self.plan}" if self.plan else lab
 
     def to_dict(self) -> dict[str, Any]:
         from ftbsysid._util import jsonable
@@ -254,7 +260,7 @@ class BenchCase:
             "localised": self.localised, "gap_closed": dict(self.gap_closed),
             "shrink_in_region": dict(self.shrink_in_region), "rms_before": dict(self.rms_before),
             "rms_after": dict(self.rms_after), "fitted": dict(self.fitted), "seconds": self.seconds,
-            "error": self.error,
+            "error": self.error, "plan": self.plan,
         })
 
 
@@ -435,6 +441,7 @@ class CaseTask:
     base: str
     plan: Mapping[str, Any]
     second_round: bool = True
+    plan_tag: str = ""
 
 
 def _localised(injected: Sequence[str], top: Any) -> bool:
@@ -468,7 +475,7 @@ def run_case(task: CaseTask) -> BenchCase:
             res = GapDiagnosis(second_round=task.second_round).fit(camp)
     except (ValueError, RuntimeError, FloatingPointError, np.linalg.LinAlgError) as e:
         return BenchCase(task.injected, dict(task.values), task.seed, "error", seconds=time.perf_counter() - t0,
-                         error=f"{type(e).__name__}: {e}")
+                         error=f"{type(e).__name__}: {e}", plan=task.plan_tag)
     by_name = {c.name: c for c in res.candidates}
     top = next((f for f in res.findings if f.significant), None)
     if top is None and res.verdict.get("region"):
@@ -491,7 +498,7 @@ def run_case(task: CaseTask) -> BenchCase:
         rms_before=dict(first.rms_before) if first else dict(res.shrink.get("rms_before", {})),
         rms_after=dict(first.rms_after) if first else dict(res.shrink.get("rms_after", {})),
         fitted={e: dict(by_name[e].parameters) for e in task.injected if e in by_name},
-        seconds=time.perf_counter() - t0,
+        seconds=time.perf_counter() - t0, plan=task.plan_tag,
     )
 
 
@@ -521,15 +528,23 @@ def bench_tasks(effects: Sequence[str] | None = None, seeds: int = 3, *, base: s
     root = prepare_out(out) if out is not None else Path(tempfile.mkdtemp(prefix="gapbench"))
     plan = bench_plan()
     tasks = []
-    cases: list[tuple[str, ...]] = ([()] if null else []) + [(n,) for n in names]
+    cases = ([((), "")] if null else []) + [((n,), _reach_tag((n,))) for n in names]
+    if null:
+        # the null case on each extended plan too
+        cases += [((), tag) for tag in dict.fromkeys(_reach_tag((n,)) for n in names if n in PLAN_REACH)]
     # seed by seed (every case once before any twice): a bench cut short still covers all
     for seed in range(int(seeds)):
-        for inj in cases:
-            tasks.append(_task(inj, seed, root, base, plan, min_fraction, second_round))
+        for inj, tag in cases:
+            tasks.append(_task(inj, seed, root, base, plan, min_fraction, second_round, tag))
     for p in pair_list:
         for seed in range(int(pair_seeds if pair_seeds is not None else seeds)):
-            tasks.append(_task(tuple(p), seed, root, base, plan, min_fraction, second_round))
+            tasks.append(_task(tuple(p), seed, root, base, plan, min_fraction, second_round, _reach_tag(p)))
     return tasks
+
+
+def _reach_tag(inj: Sequence[str]) -> str:
+    """The plan tag of a campaign with the effects ``inj`` (:data:`PLAN_REACH`; "" for none)."""
+    return next((PLAN_REACH[e][0] for e in inj if e in PLAN_REACH), "")
 
 
 def _names(effects: Sequence[str] | None) -> list[str]:
@@ -541,11 +556,14 @@ def _names(effects: Sequence[str] | None) -> list[str]:
 
 
 def _task(inj: tuple[str, ...], seed: int, root: Path, base: str, plan: Mapping[str, Any],
-          min_fraction: float, second_round: bool = True) -> CaseTask:
+          min_fraction: float, second_round: bool = True, tag: str = "") -> CaseTask:
     label = "+".join(inj) if inj else "none"
     rng = np.random.default_rng([seed, zlib.crc32(label.encode())])
     values = draw_magnitudes(inj, rng, min_fraction)
-    return CaseTask(inj, values, seed, str(root / f"{label}_{seed}"), base, plan, second_round)
+    if tag:
+        plan = {**dict(plan), **next(extra for t, extra in PLAN_REACH.values() if t == tag)}
+    folder = f"{label}@{tag}_{seed}" if tag else f"{label}_{seed}"
+    return CaseTask(inj, values, seed, str(root / folder), base, plan, second_round, tag)
 
 
 def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str = "truth",
@@ -600,7 +618,8 @@ def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str
     names = _names(effects)
     settings = {"effects": names, "seeds": int(seeds), "base": base, "min_fraction": min_fraction,
                 "second_round": bool(second_round),
-                "pairs": [list(t.injected) for t in tasks if len(t.injected) > 1], "plan": bench_plan()}
+                "pairs": [list(t.injected) for t in tasks if len(t.injected) > 1], "plan": bench_plan(),
+                "plan_reach": {n: {"tag": t, **extra} for n, (t, extra) in PLAN_REACH.items()}}
     skipped = {k: v for k, v in NOT_INJECTED.items() if k not in names}
     step = int(chunk) if chunk else max(len(tasks), 1)
     cases: list[BenchCase] = []

@@ -19,6 +19,7 @@ from typer.testing import CliRunner
 
 from ftbsysid.gap.bench import (
     NOT_INJECTED,
+    PLAN_REACH,
     BenchError,
     bench_tasks,
     draw_magnitudes,
@@ -127,3 +128,41 @@ def test_generator_applies_the_sensor_effects(tmp_path):
     if big.sum() > 20:
         assert 1.02 < np.median(gb[big] / ga[big]) < 1.08
     np.testing.assert_allclose(a["motor_torque"].to_numpy()[:50], b["motor_torque"].to_numpy()[:50])
+
+
+def test_an_effect_that_acts_only_at_large_roll_gets_a_run_that_goes_there(tmp_path):
+    """The tubing moment acts beyond |phi| = 40 deg, which the bench's free runs (released
+    within 3 deg of equilibrium) never reach: its campaigns get one more free run released
+    at phi = 45 deg (``PLAN_REACH``), and the null case is run on that plan too, so that
+    such a run is shown not to invent the effect. On a campaign with only that run, the
+    diagnosis can test the tubing moment; with only a run of the plain plan it cannot."""
+    import ftbsysid
+    from ftbsysid.datasets import BadSpec, CampaignSpec, load_truth, make_campaign
+    from ftbsysid.gap.candidates import testability
+    from ftbsysid.gap.data import gap_data
+
+    assert "tubing_stiffness_roll" in PLAN_REACH and "tubing_stiffness_roll" not in NOT_INJECTED
+    tasks = bench_tasks(["tubing_stiffness_roll", "sensor_lag"], 1, out=tmp_path / "b")
+    by = {(t.injected, t.plan_tag): t for t in tasks}
+    assert set(by) == {((), ""), (("tubing_stiffness_roll",), "roll45"), (("sensor_lag",), ""), ((), "roll45")}
+    assert by[((), "roll45")].plan["free_release_deg"] == [[45.0, 0.0]]
+    assert by[(("tubing_stiffness_roll",), "roll45")].plan["free_release_deg"] == [[45.0, 0.0]]
+    assert "free_release_deg" not in by[((), "")].plan and "free_release_deg" not in by[(("sensor_lag",), "")].plan
+    assert len({t.folder for t in tasks}) == len(tasks)
+
+    plan = {"phi_sweep_deg": [], "gamma_sweep_deg": [], "grid_phi_deg": [], "grid_gamma_deg": [],
+            "phi_sweep_cmu": [], "gamma_sweep_cmu": [], "cmu_sweep": [], "cmu_sweep_phi_deg": [],
+            "grid_cmu": [], "step_cmu": [], "n_free": 0, "free_release_deg": [[45.0, 0.0]]}
+    make_campaign(tmp_path / "far", seed=2, spec=CampaignSpec.from_dict({"plan": plan}), truth_series=False)
+    (run,) = ftbsysid.load_campaign(tmp_path / "far").free
+    phi = np.degrees(run.free_segment()["phi"].to_numpy())
+    assert 44.0 - 1.5 < phi[0] < 46.0 + 1.5 and np.mean(np.abs(phi) > 41.0) > 0.05  # testability needs 0.02
+    tables = load_truth(tmp_path / "far").tables()
+    assert testability("tubing_stiffness_roll", gap_data(ftbsysid.load_campaign(tmp_path / "far")), tables) is None
+    make_campaign(tmp_path / "near", seed=2, spec=CampaignSpec.from_dict({"plan": {**plan, "n_free": 1,
+                                                                                  "free_release_deg": []}}),
+                  truth_series=False)
+    near = gap_data(ftbsysid.load_campaign(tmp_path / "near"))
+    assert "40 deg" in testability("tubing_stiffness_roll", near, tables)
+    with pytest.raises(BadSpec, match="free_release_deg"):
+        CampaignSpec.from_dict({"plan": {"free_release_deg": [[45.0, 0.0, 1.0]]}})
