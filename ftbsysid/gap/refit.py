@@ -429,6 +429,16 @@ def _gram(J: np.ndarray, r: np.ndarray | None = None) -> tuple[np.ndarray, np.nd
     return H, g
 
 
+#: A refit still lowering its cost by more than ``_EXTEND_REL`` per step when its
+#: iteration budget is spent goes on, up to ``_EXTEND`` times the budget: a large effect
+#: moves a divergent motion far from the base's, and the path from a small start is long
+#: (seen: a residual gravity of 0.05 N m stopped at 0.048 after 20 iterations, chi2 2.6e7
+#: for n = 71766; with 60 it converged at 0.04999, chi2 72635). A converged refit costs
+#: nothing more.
+_EXTEND = 3
+_EXTEND_REL = 1e-2
+
+
 def _lm(fun, jac, x0, lo, hi, scale, max_iter: int) -> _Sol:
     """Levenberg-Marquardt on the normal equations with the step clipped to the bounds.
 
@@ -443,7 +453,10 @@ def _lm(fun, jac, x0, lo, hi, scale, max_iter: int) -> _Sol:
     nfev = 1
     status = 0
     J = jac(x)
-    for _ in range(max_iter):
+    rel = np.inf
+    for it in range(_EXTEND * max_iter):
+        if it >= max_iter and rel < _EXTEND_REL:
+            break  # the budget is spent and the path has slowed down: stop short
         Js = J * scale
         H, g = _gram(Js, r)
         d = np.diag(H).copy()
