@@ -135,13 +135,25 @@ def _detrended(arr: np.ndarray) -> np.ndarray:
     return arr - np.polyval(np.polyfit(k, arr, 1), k[:, None])
 
 
-def _after_release(d: FreeRunData, skip: float) -> FreeRunData:
-    """``d`` from ``skip`` after release on, its clock restarted there [s]."""
+def _after_release(d: FreeRunData, skip: float, head_s: float = 0.03) -> FreeRunData:
+    """``d`` from ``skip`` after release on, its clock restarted there [s].
+
+    The first guess of the initial conditions moves along: released from rest, the
+    model starts as ``x0 + a t^2 / 2``, with ``a`` fitted to phi and gamma over the first
+    ``head_s`` (a guess at rest would be some 0.05 rad/s off after 5 ms, and a scan of a
+    large effect with the initial conditions held at the guess picks the wrong basin)."""
     k = int(np.searchsorted(d.t, skip - 1e-9))
     if k == 0 or d.t.size - k < 100:
         return d
     t0 = float(d.t[k])
-    return replace(d, t0=d.t0 + t0, t=d.t[k:] - t0, y=d.y[k:], cmu=d.cmu[k:],
+    head = d.t <= max(head_s, 3 * t0)
+    tt = d.t[head]
+    x0 = np.array(d.x0, float).copy()
+    for c in (0, 1):
+        a = float(np.sum((d.y[head, c] - d.x0[c]) * tt ** 2 / 2) / np.sum(tt ** 4 / 4))
+        x0[c] += 0.5 * a * t0 ** 2
+        x0[c + 2] += a * t0
+    return replace(d, t0=d.t0 + t0, t=d.t[k:] - t0, y=d.y[k:], cmu=d.cmu[k:], x0=x0,
                    eq={c: v[k:] for c, v in d.eq.items()},
                    t_stop=None if d.t_stop is None else d.t_stop - t0)
 

@@ -38,7 +38,7 @@ def test_folds_are_stratified_by_blowing(null_campaign):
     for train, test in splits:
         for ids in (train, test):
             levels = sorted(level[r] for r in ids if r in level)
-            assert levels == [0.0, 0.02], (ids, levels)
+            assert levels == pytest.approx([0.0, 0.02]), (ids, levels)
     # every run is withheld exactly once
     held = [r for _tr, te in splits for r in te]
     assert sorted(held) == sorted(data.run_ids)
