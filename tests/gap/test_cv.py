@@ -57,7 +57,7 @@ def test_anchor_holds_where_asked_and_yields_to_the_data(null_data):
     assert free.anchor(0.0) == {}
 
 
-def test_a_better_basin_found_by_a_candidate_becomes_the_base(null_data):
+def test_a_better_basin_found_by_a_candidate_becomes_the_base(null_data, monkeypatch):
     """A base fit stopped after one iteration from tau_phi 40 % off, and a candidate's
     fit of an effect that came out nil from the converged point: the candidate's path,
     with the effect removed, is the better base (refitted, chi-square lower by more
@@ -65,7 +65,11 @@ def test_a_better_basin_found_by_a_candidate_becomes_the_base(null_data):
     data, tables, theta = null_data
     off = theta.copy()
     off[TAU] *= 1.4
-    short = refit(data, tables, off, None, max_nfev=1)
+    import ftbsysid.gap.refit as rf
+
+    with monkeypatch.context() as m:
+        m.setattr(rf, "_EXTEND", 1)  # one iteration and no more (the budget's extension off)
+        short = refit(data, tables, off, None, max_nfev=1)
     good = refit(data, tables, theta, None, max_nfev=20)
     assert short.chi2 > good.chi2 + 100
     nil = dataclasses.replace(good, effect="coulomb_friction_gamma", values={"coulomb_gamma": 0.0})
