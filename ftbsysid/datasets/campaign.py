@@ -301,7 +301,7 @@ def _physics(script: _Script, spec: CampaignSpec, tables: Any, effects: Any) -> 
         t=t, phi=phi, gamma=gamma, phi_d=phi_d, gamma_d=gamma_d, phi_dd=phi_dd, gamma_dd=gamma_dd,
         M_phi=M_phi, M_gamma=M_gamma, M_aero=M_aero, F_aero=F_aero, cmu_cmd=cmu,
     )
-    if effects is not None and (effects.sensor_lag > 0.0 or effects.accel_scale != 0.0):
+    if effects is not None and effects.on_sensors:
         # what the sensors report (potentiometer lag, accelerometer scale): only the
         # readings change, the physics (balance loads, motor torque) stays true
         from ftbsysid.model.effects import apply_sensor_effects

@@ -148,7 +148,7 @@ def _after_release(d: FreeRunData, skip: float, head_s: float = 0.03) -> FreeRun
     t0 = float(d.t[k])
     head = d.t <= max(head_s, 3 * t0)
     tt = d.t[head]
-    x0 = np.array(d.x0, float).copy()
+    x0 = np.array(d.x0, float)
     for c in (0, 1):
         a = float(np.sum((d.y[head, c] - d.x0[c]) * tt ** 2 / 2) / np.sum(tt ** 4 / 4))
         x0[c] += 0.5 * a * t0 ** 2

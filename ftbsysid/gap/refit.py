@@ -135,10 +135,6 @@ def scan_start(data: GapData, tables: StaticTables, theta: np.ndarray, name: str
 _I_GDD = FREE_COLUMNS.index("gamma_dd")
 
 
-def _has_sensor_effects(eff: Effects) -> bool:
-    return eff.sensor_lag > 0.0 or eff.accel_scale != 0.0
-
-
 def _sensed(eff: Effects, t: np.ndarray, y: np.ndarray) -> np.ndarray:
     """(n, 4) outputs of one run as the sensors report them (potentiometer lag on phi and
     gamma, accelerometer scale on gamma_dd; the balance moment is untouched)."""
@@ -284,7 +280,7 @@ class GapProblem:
         p.eff = eff.kernel_array()
         ths = th[None, :] if thetas is None else thetas
         out = p.simulate(np.ascontiguousarray(ths), self.pk, p.x0s(ic, np.zeros(0)))
-        if _has_sensor_effects(eff):
+        if eff.on_sensors:
             for r in range(self.nf):
                 a, b = p.offsets[r], p.offsets[r + 1]
                 for m in range(out.shape[0]):
@@ -385,7 +381,7 @@ class GapProblem:
                     icp = ic[r].copy()
                     icp[k] += steps[j]
                     yr = p.simulate_run(r, th, pk, p.x0_run(r, icp, np.zeros(0)))
-                    if _has_sensor_effects(eff):
+                    if eff.on_sensors:
                         yr = _sensed(eff, p.t_cat[a:b], yr)
                     if self.n_s and s[r] != 0.0:
                         dt = float(p.data[r].t[1] - p.data[r].t[0])

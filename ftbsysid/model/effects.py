@@ -171,6 +171,11 @@ class Effects:
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0")
 
+    @property
+    def on_sensors(self) -> bool:
+        """Any sensor-side effect on (``SENSOR_FIELDS``): the readings differ from the truth."""
+        return any(getattr(self, f) != 0.0 for f in SENSOR_FIELDS)
+
     def kernel_array(self) -> np.ndarray:
         """Dynamics-side values as the flat float64 array the kernel reads."""
         return np.array([getattr(self, n) for n in KERNEL_FIELDS], dtype=np.float64)
