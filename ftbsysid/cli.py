@@ -479,15 +479,19 @@ def gap_bench(
     scheduler: str | None = typer.Option(None, "--scheduler", metavar="ADDRESS", help="Run the campaigns on a Dask cluster."),
     json_out: Path | None = typer.Option(None, "--json", help="Write the cases, confusion matrix and summary as JSON."),
     out: Path | None = typer.Option(None, "--out", help="Folder for the campaigns (kept); default: a temporary folder."),
+    resume: list[Path] | None = typer.Option(None, "--resume", help="An earlier bench's --json (e.g. one cut short; "
+                                             "repeatable): its diagnosed campaigns are kept, only the others run "
+                                             "(same settings)."),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
     """Blind bench of the gap diagnosis: inject effects at random realistic magnitudes, diagnose, score."""
 
     def go() -> int:
-        from ftbsysid.gap.bench import BenchError, prepare_out, run_bench
+        from ftbsysid.gap.bench import BenchError, BenchResult, prepare_out, read_bench, run_bench
         from ftbsysid.parallel import Executor
 
-        _guard([json_out])
+        _guard([json_out], files=list(resume or []))
+        earlier: list[BenchResult] = [read_bench(p) for p in resume or []]
         if seeds < 1:
             raise BenchError(f"--seeds must be >= 1, got {seeds}")
         names = [e.strip() for e in effects.split(",") if e.strip()] if effects else None
@@ -512,7 +516,7 @@ def gap_bench(
 
             res = run_bench(names, seeds, base=base, pairs=pair_list, null=null, out=out, map=ex,
                             pair_seeds=pair_seeds, chunk=2 * max(1, workers), progress=progress,
-                            second_round=second_round)
+                            second_round=second_round, resume=earlier)
         if not quiet:
             typer.echo(res.report())
         if json_out is not None:

@@ -69,6 +69,12 @@ class AeroTruth:
     F_x, F_y0, F_z : float
         Aerodynamic forces at P' (axial, side, normal, body axes) [N]; needed for the
         balance, not for the model.
+    table_phi_max, table_gamma_max : float
+        Half-widths of the truth's static tables, on which the simulator runs [rad].
+        Beyond them the simulated static moments are the tables' linear extrapolation
+        (plus the ``static_extrapolation`` bend, if the truth holds it), not these
+        functions. The defaults reach beyond the rig's stops (105 deg, 30 deg); a
+        campaign whose truth bends beyond its static sweeps narrows them to the sweeps.
     """
 
     phi_E: float = 0.5 * DEG
@@ -97,6 +103,14 @@ class AeroTruth:
     F_x: float = -0.6
     F_y0: float = 0.0
     F_z: float = -4.0
+    table_phi_max: float = 110.0 * DEG
+    table_gamma_max: float = 35.0 * DEG
+
+    def __post_init__(self) -> None:
+        for name in ("table_phi_max", "table_gamma_max"):
+            v = getattr(self, name)
+            if not (2.0 * DEG <= v <= 180.0 * DEG):
+                raise ValueError(f"{name}: the table's half-width must lie in 2..180 deg, got {math.degrees(v):g} deg")
 
     # -- static moments -------------------------------------------------------------
     def _relay(self, phi: np.ndarray, cmu: np.ndarray) -> np.ndarray:

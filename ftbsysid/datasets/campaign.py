@@ -485,10 +485,13 @@ def _sense(
             "phi_deg": np.degrees([x.phi_set for x in h]), "gamma_deg": np.degrees([x.gamma_set for x in h]),
             "cmu_right": np.array([max(x.cmu, 0.0) for x in h]), "cmu_left": np.array([max(-x.cmu, 0.0) for x in h]),
         })
-    if script.events:
+    # a stop in the last margin of the simulated motion came after the logs had ended:
+    # the daq never logged it (truth.json keeps it)
+    logged = [e for e in script.events if e[1] <= float(t_daq[-1])]
+    if logged:
         groups["events"] = ({}, {
-            "t": np.array([e[1] for e in script.events]),
-            "label": np.array([e[0] for e in script.events], dtype=object),
+            "t": np.array([e[1] for e in logged]),
+            "label": np.array([e[0] for e in logged], dtype=object),
         })
     run = RunFile(root=root, conditions=cond, rig=rig_attrs, groups=groups)
 
@@ -518,12 +521,22 @@ def _sense(
 # ---------------------------------------------------------------------------------------
 # the campaign
 # ---------------------------------------------------------------------------------------
+def _symmetric_axis(half: float) -> np.ndarray:
+    """Nodes every 1 deg (fewer at the ends if ``half`` is not whole) on [-half, half] [rad]."""
+    h = round(math.degrees(half), 9)
+    inner = np.arange(-math.floor(h), math.floor(h) + 0.01, 1.0)
+    nodes = np.concatenate([[-h], inner, [h]]) if h > math.floor(h) else inner
+    return np.radians(nodes)
+
+
 def truth_tables(spec: CampaignSpec):
     """The true static tables (a fine grid of the analytic truth) the simulator consumes."""
     from ftbsysid.model import StaticTables
 
-    phi_ax = np.radians(np.arange(-110.0, 110.01, 1.0))
-    gam_ax = np.radians(np.arange(-35.0, 35.01, 1.0))
+    a = spec.aero
+    # 1 deg nodes over the truth's table range; beyond it the simulator extrapolates
+    phi_ax = _symmetric_axis(a.table_phi_max)
+    gam_ax = _symmetric_axis(a.table_gamma_max)
     c = np.concatenate([np.linspace(-0.08, -0.02, 7)[:-1], np.linspace(-0.02, 0.02, 81), np.linspace(0.02, 0.08, 7)[1:]])
     return StaticTables.from_function(spec.aero.gamma_moment, phi_ax, gam_ax, c)
 

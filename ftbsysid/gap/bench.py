@@ -38,6 +38,7 @@ the result.
 
 from __future__ import annotations
 
+import math
 import shutil
 import tempfile
 import time
@@ -76,22 +77,28 @@ EXPECTED: dict[str, tuple[frozenset[str], frozenset[str] | None]] = {
     "accel_scale": (frozenset({"gamma_dd"}), None),
 }
 
-#: Effects that act only where a run goes, and what the bench adds to its plan for their
-#: campaigns so that the data go there: (tag, plan fields). The null case is run on each
-#: such plan too (``BenchCase.plan``), so that runs that go there are shown not to
-#: invent the effect. The bench's free runs are released within 3 deg of equilibrium and
-#: stay within |phi| < 25 deg (the divergence takes gamma to its stop first): the
-#: tubing moment beyond 40 deg of roll never acts there.
-PLAN_REACH: dict[str, tuple[str, dict[str, Any]]] = {
-    "tubing_stiffness_roll": ("roll45", {"free_release_deg": [[45.0, 0.0]]}),
+#: Effects that act only where a run goes, and what the bench changes in their campaigns'
+#: spec so that the data go there: (tag, {section: fields}) over the ``plan`` and
+#: ``aero`` sections of :class:`~ftbsysid.datasets.CampaignSpec`. The null case is run on
+#: each such spec too (``BenchCase.plan``), so that runs that go there are shown not to
+#: invent the effect.
+#:
+#: * The bench's free runs are released within 3 deg of equilibrium and stay within
+#:   |phi| < 25 deg (the divergence takes gamma to its stop first): the tubing moment
+#:   beyond 40 deg of roll never acts there, so one more run is released at 45 deg.
+#: * The generator's truth tables reach beyond the rig's stops, so a bend beyond the
+#:   tables' range would never act. Its campaigns tabulate the truth only over the bench's
+#:   static sweeps (phi +-20 deg, gamma +-10 deg: what a lab's database would cover); the
+#:   free runs' divergence goes beyond them, to the gamma stop.
+PLAN_REACH: dict[str, tuple[str, dict[str, dict[str, Any]]]] = {
+    "tubing_stiffness_roll": ("roll45", {"plan": {"free_release_deg": [[45.0, 0.0]]}}),
+    "static_extrapolation": ("edge", {"aero": {"table_phi_max": math.radians(20.0),
+                                               "table_gamma_max": math.radians(10.0)}}),
 }
 
-#: Effects of the registry the bench does not inject by default, and why.
-NOT_INJECTED: dict[str, str] = {
-    "static_extrapolation": (
-        "the generator's truth tables span phi -110..110 deg and gamma -35..35 deg, beyond the rig's stops "
-        "(105 deg, 30 deg): the bend, defined beyond the tables' range, never acts on a simulated run"),
-}
+#: Effects of the registry the bench does not inject by default, and why (none today;
+#: kept for effects a generator cannot make act).
+NOT_INJECTED: dict[str, str] = {}
 
 #: Two-effect campaigns run by ``pairs=True``: effects on different channels and on the
 #: same one.
@@ -222,6 +229,9 @@ class BenchCase:
         Set when the campaign could not be diagnosed (then the verdict is ``"error"``).
     plan : str
         Tag of the plan's additions (:data:`PLAN_REACH`; empty: the bench plan).
+    code : str
+        Digest of the package's source that diagnosed the campaign (:func:`code_digest`;
+        empty if not recorded): a resumed bench says which campaigns which code ran.
     """
 
     injected: tuple[str, ...]
@@ -245,6 +255,7 @@ class BenchCase:
     seconds: float = 0.0
     error: str | None = None
     plan: str = ""
+    code: str = ""
 
     @property
     def label(self) -> str:
@@ -262,8 +273,28 @@ class BenchCase:
             "localised": self.localised, "gap_closed": dict(self.gap_closed),
             "shrink_in_region": dict(self.shrink_in_region), "rms_before": dict(self.rms_before),
             "rms_after": dict(self.rms_after), "fitted": dict(self.fitted), "seconds": self.seconds,
-            "error": self.error, "plan": self.plan,
+            "error": self.error, "plan": self.plan, "code": self.code,
         })
+
+    @property
+    def key(self) -> tuple:
+        """What makes a campaign: injected effects, plan tag, seed and drawn magnitudes."""
+        return (tuple(self.injected), self.plan, int(self.seed), tuple(sorted(self.values.items())))
+
+
+def code_digest() -> str:
+    """First 12 hex digits of the SHA-256 of the package's Python source (file names and
+    contents, in sorted order): which code diagnosed a campaign."""
+    import hashlib
+
+    import ftbsysid
+
+    root = Path(ftbsysid.__file__).parent
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:12]
 
 
 def _rate(hits: int, n: int) -> float | None:
@@ -409,6 +440,9 @@ class BenchResult:
                          f"{sm['pair_campaigns']}")
         if sm["errors"]:
             lines.append(f"errors: {sm['errors']} campaign(s) could not be diagnosed")
+        codes = Counter(c.code or "unrecorded" for c in self.cases)
+        if len(codes) > 1:
+            lines.append("diagnosed by code: " + ", ".join(f"{k} ({v})" for k, v in codes.items()))
         for n, why in self.not_injected.items():
             lines.append(f"not injected: {n}: {why}")
         return "\n".join(lines)
@@ -444,6 +478,12 @@ class CaseTask:
     plan: Mapping[str, Any]
     second_round: bool = True
     plan_tag: str = ""
+    aero: Mapping[str, float] = field(default_factory=dict)  # AeroTruth fields changed (PLAN_REACH)
+
+    @property
+    def key(self) -> tuple:
+        """As :attr:`BenchCase.key`: the campaign this task makes."""
+        return (tuple(self.injected), self.plan_tag, int(self.seed), tuple(sorted(self.values.items())))
 
 
 def _localised(injected: Sequence[str], top: Any) -> bool:
@@ -465,7 +505,7 @@ def run_case(task: CaseTask) -> BenchCase:
     from ftbsysid.gap.diagnose import GapDiagnosis
 
     folder = Path(task.folder)
-    spec = CampaignSpec.from_dict({"plan": dict(task.plan), "effects": dict(task.values)})
+    spec = CampaignSpec.from_dict({"plan": dict(task.plan), "aero": dict(task.aero), "effects": dict(task.values)})
     t0 = time.perf_counter()
     try:
         make_campaign(folder, seed=task.seed, spec=spec, overwrite=True, truth_series=False)
@@ -500,7 +540,7 @@ def run_case(task: CaseTask) -> BenchCase:
         rms_before=dict(first.rms_before) if first else dict(res.shrink.get("rms_before", {})),
         rms_after=dict(first.rms_after) if first else dict(res.shrink.get("rms_after", {})),
         fitted={e: dict(by_name[e].parameters) for e in task.injected if e in by_name},
-        seconds=time.perf_counter() - t0, plan=task.plan_tag,
+        seconds=time.perf_counter() - t0, plan=task.plan_tag, code=code_digest(),
     )
 
 
@@ -562,17 +602,18 @@ def _task(inj: tuple[str, ...], seed: int, root: Path, base: str, plan: Mapping[
     label = "+".join(inj) if inj else "none"
     rng = np.random.default_rng([seed, zlib.crc32(label.encode())])
     values = draw_magnitudes(inj, rng, min_fraction)
-    if tag:
-        plan = {**dict(plan), **next(extra for t, extra in PLAN_REACH.values() if t == tag)}
+    extra = next((x for t, x in PLAN_REACH.values() if t == tag), {}) if tag else {}
+    plan = {**dict(plan), **extra.get("plan", {})}
     folder = f"{label}@{tag}_{seed}" if tag else f"{label}_{seed}"
-    return CaseTask(inj, values, seed, str(root / folder), base, plan, second_round, tag)
+    return CaseTask(inj, values, seed, str(root / folder), base, plan, second_round, tag, dict(extra.get("aero", {})))
 
 
 def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str = "truth",
               pairs: bool | Sequence[tuple[str, str]] = False, null: bool = True, out: str | Path | None = None,
               map: Callable[..., Iterable[Any]] = map, min_fraction: float = 0.3, pair_seeds: int | None = None,
               keep: bool | None = None, chunk: int | None = None,
-              progress: Callable[[BenchResult], None] | None = None, second_round: bool = True) -> BenchResult:
+              progress: Callable[[BenchResult], None] | None = None, second_round: bool = True,
+              resume: BenchResult | Sequence[BenchResult] | None = None) -> BenchResult:
     """Run the blind bench.
 
     Parameters
@@ -608,11 +649,17 @@ def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str
         The diagnosis's second round (``GapSettings.second_round``). It never changes the
         first verdict, the ranks' first place or the shrink figures, only adds
         ``also``: a bench of single effects may leave it off for half the time.
+    resume : BenchResult or sequence of them, optional
+        Earlier benches (e.g. their ``--json`` read back, cut short): their campaigns that
+        this bench would make again (same effects, plan, seed and drawn magnitudes) and
+        that were diagnosed are taken as they are, the rest are run. Each must have run
+        with the same base, ``min_fraction`` and ``second_round``; each case keeps the
+        digest of the code that diagnosed it (``BenchCase.code``).
 
     Raises
     ------
     BenchError
-        Unknown effects, seeds < 1, unknown base.
+        Unknown effects, seeds < 1, unknown base, a ``resume`` of other settings.
     """
     tmp = out is None
     tasks = bench_tasks(effects, seeds, base=base, pairs=pairs, null=null, out=out, min_fraction=min_fraction,
@@ -621,19 +668,65 @@ def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str
     settings = {"effects": names, "seeds": int(seeds), "base": base, "min_fraction": min_fraction,
                 "second_round": bool(second_round),
                 "pairs": [list(t.injected) for t in tasks if len(t.injected) > 1], "plan": bench_plan(),
-                "plan_reach": {n: {"tag": t, **extra} for n, (t, extra) in PLAN_REACH.items()}}
+                "plan_reach": {n: {"tag": t, **extra} for n, (t, extra) in PLAN_REACH.items()},
+                "code": code_digest()}
     skipped = {k: v for k, v in NOT_INJECTED.items() if k not in names}
-    step = int(chunk) if chunk else max(len(tasks), 1)
-    cases: list[BenchCase] = []
+    earlier = [resume] if isinstance(resume, BenchResult) else list(resume or ())
+    prior = {k: c for r in earlier for k, c in _resumable(r, settings).items()}
+    order = {t.key: i for i, t in enumerate(tasks)}
+    cases: list[BenchCase] = [prior[t.key] for t in tasks if t.key in prior]
+    todo = [t for t in tasks if t.key not in prior]
+    step = int(chunk) if chunk else max(len(todo), 1)
+
+    def result() -> BenchResult:
+        return BenchResult(tuple(sorted(cases, key=lambda c: order[c.key])), settings, skipped)
+
     try:
-        for i in range(0, len(tasks), step):
-            part = list(map(run_case, tasks[i:i + step]))
-            if len(part) != len(tasks[i:i + step]):
-                raise RuntimeError(f"the map returned {len(part)} results for {len(tasks[i:i + step])} campaigns")
+        if cases and progress is not None:
+            progress(result())
+        for i in range(0, len(todo), step):
+            part = list(map(run_case, todo[i:i + step]))
+            if len(part) != len(todo[i:i + step]):
+                raise RuntimeError(f"the map returned {len(part)} results for {len(todo[i:i + step])} campaigns")
             cases += part
             if progress is not None:
-                progress(BenchResult(tuple(cases), settings, skipped))
+                progress(result())
     finally:
         if tmp and not keep and tasks:
             shutil.rmtree(Path(tasks[0].folder).parent, ignore_errors=True)
-    return BenchResult(tuple(cases), settings, skipped)
+    return result()
+
+
+def read_bench(path: str | Path) -> BenchResult:
+    """A bench's ``--json`` read back (:meth:`BenchResult.from_dict`).
+
+    Raises
+    ------
+    BenchError
+        The file is missing, not JSON, or not a gap-bench document (one line, naming it).
+    """
+    import json
+
+    p = Path(path)
+    try:
+        d = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise BenchError(f"{p}: no such file") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise BenchError(f"{p}: not a readable JSON document ({e})") from None
+    if not isinstance(d, dict) or d.get("schema") != "ftbsysid.gap-bench/1":
+        raise BenchError(f"{p}: not a gap-bench --json (schema ftbsysid.gap-bench/1)")
+    try:
+        return BenchResult.from_dict(d)
+    except (TypeError, ValueError, AttributeError) as e:
+        raise BenchError(f"{p}: cases: not a gap-bench case list ({e})") from None
+
+
+def _resumable(resume: BenchResult, settings: Mapping[str, Any]) -> dict[tuple, BenchCase]:
+    """The diagnosed campaigns of an earlier bench, by :attr:`BenchCase.key` (its settings
+    must agree with ``settings`` where they change a campaign's diagnosis)."""
+    for k in ("base", "min_fraction", "second_round"):
+        if k in resume.settings and resume.settings[k] != settings[k]:
+            raise BenchError(f"--resume: that bench ran with {k} = {resume.settings[k]!r}, this one with "
+                             f"{settings[k]!r}; give the same settings or start a new bench")
+    return {c.key: c for c in resume.cases if c.error is None and c.diagnosed != "error"}

@@ -39,9 +39,9 @@ import numpy as np
 from scipy import stats
 
 from ftbsysid.gap.data import GapData
-from ftbsysid.gap.refit import RefitResult, effect_fields, refit, residuals_by_run, scan_start
+from ftbsysid.gap.refit import RefitResult, effect_fields, refit, residuals_by_run, scan_start, unfitted_fields
 from ftbsysid.model import StaticTables
-from ftbsysid.model.effects import Effects
+from ftbsysid.model.effects import EFFECTS, Effects
 
 DEG = math.pi / 180.0
 
@@ -57,7 +57,6 @@ def testability(name: str, data: GapData, tables: StaticTables) -> str | None:
     cmu_changes = any(np.ptp(d.cmu) > 1e-6 for d in free)
     free_blowing = any(np.any(np.abs(d.cmu) > 1e-6) for d in free)
     phis = np.concatenate([d.eq.get("phi", d.y[:, 0]) for d in free]) if free else np.zeros(0)
-    gams = np.concatenate([d.eq.get("gamma", d.y[:, 1]) for d in free]) if free else np.zeros(0)
     needs_free = {"coulomb_friction_roll", "coulomb_friction_gamma", "tubing_stiffness_roll",
                   "cancellation_inertia", "cancellation_gravity", "cancellation_delay", "sensor_lag",
                   "aero_hysteresis", "static_extrapolation", "blowing_dependent_damping", "accel_scale"}
@@ -70,9 +69,7 @@ def testability(name: str, data: GapData, tables: StaticTables) -> str | None:
             return (f"no free run goes beyond |phi| = {math.degrees(phi_t):.0f} deg, where the tubing moment "
                     f"acts (largest |phi| {math.degrees(np.max(np.abs(phis))) if phis.size else 0:.1f} deg)")
     if name == "static_extrapolation":
-        out_phi = (phis < tables.phi[0] - DEG) | (phis > tables.phi[-1] + DEG)
-        out_gam = (gams < tables.gamma[0] - DEG) | (gams > tables.gamma[-1] + DEG)
-        if float(np.mean(out_phi | out_gam)) < 0.02:
+        if len(unfitted_fields(name, data, tables)) == len(EFFECTS[name].magnitude_fields):
             return ("no free run leaves the static table's range "
                     f"(phi {math.degrees(tables.phi[0]):.0f}..{math.degrees(tables.phi[-1]):.0f} deg, "
                     f"gamma {math.degrees(tables.gamma[0]):.0f}..{math.degrees(tables.gamma[-1]):.0f} deg)")
@@ -273,11 +270,15 @@ def p_value(name: str, lr: float, k: int) -> tuple[float, str]:
 
 
 def param_estimates(fit: RefitResult, colour: float) -> dict[str, dict[str, float]]:
-    """Fitted effect fields with +-sigma (white bound times sqrt of the colour inflation)."""
+    """Fitted effect fields with +-sigma (white bound times sqrt of the colour inflation);
+    a field held at 0 because no run informs it (``fit.unfitted``) has ``"fixed": True``
+    and no sigma."""
     out = {}
     for i, f in enumerate(effect_fields(fit.effect)):
         var = float(fit.cov_effect[i, i]) if fit.cov_effect.size else float("nan")
         out[f] = {"value": float(fit.values[f]), "stderr": math.sqrt(max(var, 0.0) * colour) if var == var else None}
+        if f in fit.unfitted:
+            out[f] = {"value": float(fit.values[f]), "stderr": None, "fixed": True}
     return out
 
 

@@ -474,8 +474,8 @@ class GapDiagnosis:
                           int(sum(v.size for r, v in base_ho.items() if r in aff)))
             chi = float(sum(np.sum(v ** 2) for r, v in ho.items() if r in aff))
             gain = float(sum(np.sum(v ** 2) for r, v in base_ho.items() if r in aff)) - chi
-            k = len(effect_fields(n))
             f = full[n]
+            k = len(f.fitted) or len(effect_fields(n))  # a floored fit: the effect's own count
             lr = (base_fit.chi2 - f.chi2) / colour
             p, note = p_value(n, lr, k)
             closed = _closed(data, {r: v for r, v in base_ho.items() if r in aff},
@@ -737,7 +737,9 @@ def _augmented_doc(fit: Any, score: CandidateScore, colour: float, also: Candida
     for sc in ([also] if also is not None else []) + [score]:
         for n, e in sc.parameters.items():
             params[n] = Estimate(value=e["value"], stderr=e["stderr"], unit=_EFFECT_UNITS.get(n, ""),
-                                 note=f"effect {sc.name}" + (" (first round, held in the second)" if sc is also else ""))
+                                 fixed=bool(e.get("fixed", False)),
+                                 note=f"effect {sc.name}" + (" (first round, held in the second)" if sc is also else "")
+                                 + (" (held at 0: no run reaches where it acts)" if e.get("fixed") else ""))
     names = ([also.name] if also is not None else []) + [score.name]
     res = FitResult(kind="gap_augmented", parameters=params,
                     fit=FitInfo(cost=float(fit.chi2) / 2, iterations=int(fit.nfev), converged=bool(fit.converged),

@@ -51,6 +51,37 @@ def effect_fields(name: str | None) -> tuple[str, ...]:
     return () if name is None else tuple(EFFECTS[name].magnitude_fields)
 
 
+#: Fraction of the free runs' samples that must lie beyond a table's edge (by more than
+#: 1 deg) for a bend there to be fitted (:func:`unfitted_fields`).
+MIN_BEYOND = 0.02
+
+
+def beyond_tables(data: GapData, tables: StaticTables) -> tuple[float, float]:
+    """Fractions of the free runs' samples beyond the static tables' phi and gamma range
+    (by more than 1 deg), where only an extrapolation of the tables says what the static
+    moments are."""
+    free = data.free
+    if not free:
+        return 0.0, 0.0
+    phis = np.concatenate([d.eq.get("phi", d.y[:, 0]) for d in free])
+    gams = np.concatenate([d.eq.get("gamma", d.y[:, 1]) for d in free])
+    m = np.radians(1.0)
+    out_phi = (phis < tables.phi[0] - m) | (phis > tables.phi[-1] + m)
+    out_gam = (gams < tables.gamma[0] - m) | (gams > tables.gamma[-1] + m)
+    return float(np.mean(out_phi)), float(np.mean(out_gam))
+
+
+def unfitted_fields(effect: str | None, data: GapData, tables: StaticTables) -> tuple[str, ...]:
+    """Magnitude fields of ``effect`` that no run of ``data`` informs: held at 0 in its
+    refit (a fitted field with no data would keep its start, or wander, and act on a
+    withheld run that does go there). Today: the bend beyond the tables' phi or gamma
+    range, where fewer than :data:`MIN_BEYOND` of the samples lie beyond it."""
+    if effect != "static_extrapolation":
+        return ()
+    f_phi, f_gam = beyond_tables(data, tables)
+    return tuple(f for f, frac in (("bend_phi", f_phi), ("bend_gamma", f_gam)) if frac < MIN_BEYOND)
+
+
 def effect_starts(name: str) -> tuple[dict[str, float], ...]:
     """Starting points of a full candidate fit: near zero and at the typical value."""
     typ = dict(EFFECTS[name].typical)
@@ -182,6 +213,9 @@ class RefitResult:
     fixed : dict
         Fields of effects held in the model, not fitted (the second round of the
         diagnosis: the first round's winner) [their units].
+    unfitted : tuple of str
+        Fields of ``effect`` held at 0 because no run of the fit informs them
+        (:func:`unfitted_fields`); their rows of ``cov_effect`` are NaN.
     """
 
     effect: str | None
@@ -199,6 +233,12 @@ class RefitResult:
     fixed: Mapping[str, float] = field(default_factory=dict)
     cov_model: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     model_names: tuple[str, ...] = ()
+    unfitted: tuple[str, ...] = ()
+
+    @property
+    def fitted(self) -> tuple[str, ...]:
+        """The effect's fields this fit estimated (its magnitude fields less ``unfitted``)."""
+        return tuple(f for f in effect_fields(self.effect) if f not in self.unfitted)
 
     def anchor(self, inflate: float, colour: float = 1.0) -> dict[str, tuple[float, float]]:
         """A prior at this fit for refits of a part of its runs: name -> (value, inflate
@@ -222,12 +262,14 @@ class GapProblem:
 
     def __init__(self, data: GapData, tables: StaticTables, theta: np.ndarray, effect: str | None,
                  vary: Sequence[str], effect_values: Mapping[str, float] | None = None,
-                 clock_offsets: bool = True, anchor: Mapping[str, tuple[float, float]] | None = None):
+                 clock_offsets: bool = True, anchor: Mapping[str, tuple[float, float]] | None = None,
+                 efields: Sequence[str] | None = None):
         self.data = data
         self.tables = tables
         self.theta0 = np.array(theta, float)
         self.effect = effect
-        self.efields = effect_fields(effect)
+        # the fitted fields (default: all the effect's magnitude fields)
+        self.efields = tuple(efields) if efields is not None else effect_fields(effect)
         self.evalues0 = dict(effect_values or {})
         self.vary_names = tuple(vary)
         self.vary = [PACKED_NAMES.index(n) for n in self.vary_names]
@@ -560,13 +602,17 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
                      anchor=anchor)
     theta = pack_params(base) if isinstance(base, ModelParams) else np.asarray(base, float)
     vary = () if fix_globals else tuple(vary if vary is not None else _vary_for(data))
-    efields = effect_fields(effect)
+    all_fields = effect_fields(effect)
+    unfitted = () if fix_globals else unfitted_fields(effect, data, tables)
+    efields = tuple(f for f in all_fields if f not in unfitted)
     evals = dict(effect_start(effect) if effect else {})
     evals.update(start or {})
-    preset = {**dict(fixed or {}), **(evals if fix_globals else {})}  # effect fields not fitted
+    evals.update({f: 0.0 for f in unfitted})
+    # effect fields not fitted: all of them with the globals fixed, else the unfitted ones
+    preset = {**dict(fixed or {}), **(evals if fix_globals else {f: 0.0 for f in unfitted})}
     prob = GapProblem(data, tables, theta, None if fix_globals else effect, vary,
                       effect_values=preset or None, clock_offsets=clock_offsets,
-                      anchor=None if fix_globals else anchor)
+                      anchor=None if fix_globals else anchor, efields=() if fix_globals else efields)
     P = default_parameters(ModelParams(**{n: float(v) for n, v in zip(PACKED_NAMES, theta)}))
     lo = [P[n].min for n in vary]
     hi = [P[n].max for n in vary]
@@ -604,8 +650,8 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
     steps = np.where(x0 + steps > hi, -steps, steps)
     if prob.n_x == 0:
         r = prob.residual(x0)
-        return RefitResult(effect, theta, {f: evals[f] for f in efields}, {}, float(r @ r), int(prob.n_data), 0,
-                           np.zeros((0, 0)), True, 0, fixed=dict(fixed or {}))
+        return RefitResult(effect, theta, {f: evals[f] for f in all_fields}, {}, float(r @ r), int(prob.n_data), 0,
+                           np.zeros((0, 0)), True, 0, fixed=dict(fixed or {}), unfitted=unfitted)
     sol = _lm(prob.residual, lambda v: prob.jac(v, np.where(v + steps > hi, -np.abs(steps), np.abs(steps))),
               x0, lo, hi, scale, max_nfev)
     x = sol.x
@@ -619,15 +665,21 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
             cov_m = np.linalg.pinv(_gram(sol.jac)[0])[:nm, :nm]
         except np.linalg.LinAlgError:
             cov_m = np.full((nm, nm), np.nan)
+    # the effect's covariance over all its fields, NaN where a field was held at 0
     cov_e = cov_m[prob.n_g:, prob.n_g:]
-    values = {f: float(getattr(eff, f)) for f in efields} if not fix_globals else {f: float(evals[f]) for f in efields}
+    if unfitted:
+        ix = [all_fields.index(f) for f in efields]
+        cov_e = np.full((len(all_fields), len(all_fields)), np.nan)
+        cov_e[np.ix_(ix, ix)] = cov_m[prob.n_g:, prob.n_g:]
+    values = ({f: float(getattr(eff, f)) for f in all_fields} if not fix_globals
+              else {f: float(evals[f]) for f in all_fields})
     return RefitResult(
         effect=effect, theta=th, values=values,
         ics={d.run_id: ic[i].copy() for i, d in enumerate(data.free)},
         chi2=float(r @ r), n=int(prob.n_data), n_params=int(prob.n_x), cov_effect=cov_e,
         converged=bool(sol.status > 0), nfev=int(sol.nfev),
         shifts={d.run_id: float(sh[i]) for i, d in enumerate(data.free) if i < sh.size},
-        fixed=dict(fixed or {}), cov_model=cov_m, model_names=tuple(vary) + tuple(efields),
+        fixed=dict(fixed or {}), cov_model=cov_m, model_names=tuple(vary) + tuple(efields), unfitted=unfitted,
     )
 
 

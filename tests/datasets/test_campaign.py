@@ -90,3 +90,72 @@ def test_bad_param_file(tmp_path, content, needle):
     with pytest.raises(BadSpec, match=needle) as e:
         CampaignSpec.from_file(p)
     assert str(p) in str(e.value) and "\n" not in str(e.value)
+
+
+def test_truth_tables_that_stop_at_the_sweeps_let_a_bend_act_beyond_them(tmp_path):
+    """``aero.table_phi_max`` / ``table_gamma_max`` narrow the truth's tables (1 deg
+    nodes; the default still spans phi -110..110, gamma -35..35 deg, node for node).
+    Beyond them the simulator extrapolates the tables linearly, and a truth that holds
+    the ``static_extrapolation`` bend departs from one that does not: with the same seed
+    the two records agree within their noise (the two potentiometer noises' difference:
+    below 6 sqrt(2) of one) up to the first sample beyond |gamma| = 10 deg, and are many
+    noise levels apart after it (M_gamma gains bend * e|e|: 0.03 N m at 10 deg
+    beyond the edge with bend 1, against a slope of some 0.14 N m/rad)."""
+    import ftbsysid
+    from ftbsysid.datasets import truth_tables
+
+    default = truth_tables(CampaignSpec())
+    np.testing.assert_array_equal(default.phi, np.radians(np.arange(-110.0, 110.01, 1.0)))
+    np.testing.assert_array_equal(default.gamma, np.radians(np.arange(-35.0, 35.01, 1.0)))
+    edge = {"table_phi_max": float(np.radians(20.0)), "table_gamma_max": float(np.radians(10.0))}
+    narrow = truth_tables(CampaignSpec.from_dict({"aero": edge}))
+    assert np.degrees(narrow.phi[[0, -1]]) == pytest.approx([-20.0, 20.0])
+    assert np.degrees(narrow.gamma[[0, -1]]) == pytest.approx([-10.0, 10.0]) and narrow.gamma.size == 21
+
+    plan = {"phi_sweep_deg": [], "gamma_sweep_deg": [], "grid_phi_deg": [], "grid_gamma_deg": [],
+            "phi_sweep_cmu": [], "gamma_sweep_cmu": [], "cmu_sweep": [], "cmu_sweep_phi_deg": [],
+            "grid_cmu": [], "step_cmu": [], "n_free": 1}
+    runs = {}
+    for name, eff in (("plain", {}), ("bent", {"bend_gamma": 1.0})):
+        make_campaign(tmp_path / name, seed=3, spec=CampaignSpec.from_dict({"plan": plan, "aero": edge,
+                                                                             "effects": eff}),
+                      truth_series=False)
+        (run,) = ftbsysid.load_campaign(tmp_path / name).free
+        runs[name] = run.free_segment()
+    g = runs["plain"]["gamma"].to_numpy()
+    out = int(np.argmax(np.abs(g) > np.radians(10.0)))
+    assert out > 50 and np.mean(np.abs(g) > np.radians(10.0)) > 0.1  # the divergence leaves the table
+    n = min(len(g), len(runs["bent"]))
+    gb = runs["bent"]["gamma"].to_numpy()[:n]
+    noise = np.radians(CampaignSpec().sensors.noise_pot_deg)
+    assert np.max(np.abs(gb[:out] - g[:out])) < 6 * np.sqrt(2) * noise
+    assert np.max(np.abs(gb[out:n] - g[out:n])) > 20 * noise
+    with pytest.raises(BadSpec, match="table_gamma_max"):
+        CampaignSpec.from_dict({"aero": {"table_gamma_max": 0.01}})
+
+
+def test_a_stop_after_the_logs_ended_is_not_logged(tmp_path):
+    """The bench's cancellation_delay campaign of seed 0 (``gap.bench``) has a free run
+    (run_0012) whose motion reaches the stop 9 ms after the daq's last sample (the
+    physics is simulated 50 ms beyond the logs): the run file must not hold that event
+    (the reader warned of an event outside the data), while truth.json keeps it."""
+    import warnings
+
+    import ftbsysid
+    from ftbsysid.gap.bench import bench_tasks
+    from ftbsysid.ingest import IngestWarning
+
+    (task,) = [t for t in bench_tasks(["cancellation_delay"], 1, out=tmp_path / "b", null=False)]
+    spec = CampaignSpec.from_dict({"plan": dict(task.plan), "aero": dict(task.aero), "effects": dict(task.values)})
+    make_campaign(tmp_path / "c", seed=0, spec=spec, truth_series=False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", IngestWarning)
+        camp = ftbsysid.load_campaign(tmp_path / "c")
+    assert not [w for w in caught if "outside the data" in str(w.message)], [str(w.message) for w in caught]
+    truth = {r["run_id"]: r for r in json.loads((tmp_path / "c" / "truth.json").read_text())["runs"]}
+    late = []
+    for run in camp.free:
+        t_end = float(run.data["t"].iloc[-1])
+        stops = [e["t"] for e in truth[run.run_id]["events"] if e["label"] == "stop"]
+        late += [s for s in stops if s > t_end]
+    assert late, "the case this test is about: a stop after the last sample"

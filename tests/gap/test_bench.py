@@ -20,9 +20,13 @@ from typer.testing import CliRunner
 from ftbsysid.gap.bench import (
     NOT_INJECTED,
     PLAN_REACH,
+    BenchCase,
     BenchError,
+    BenchResult,
     bench_tasks,
+    code_digest,
     draw_magnitudes,
+    read_bench,
     run_bench,
 )
 from ftbsysid.model.effects import EFFECTS
@@ -96,6 +100,44 @@ def test_bad_options_are_one_line_errors(tmp_path):
     assert r.exit_code == 2 and "--base" in r.output
     with pytest.raises(BenchError):
         run_bench(["none"], 0)
+    r = CliRunner().invoke(app, ["gap-bench", "--effects", "none", "--seeds", "1", "--resume", str(tmp_path / "no.json")])
+    assert r.exit_code == 2 and "no.json" in r.output and "Traceback" not in r.output
+    (tmp_path / "other.json").write_text('{"schema": "ftbsysid.fit/1"}')
+    r = CliRunner().invoke(app, ["gap-bench", "--effects", "none", "--seeds", "1", "--resume", str(tmp_path / "other.json"),
+                                 "--json", str(tmp_path / "other.json")])
+    assert r.exit_code == 2 and "other.json" in r.output and "not overwritten" in r.output
+
+
+def test_a_bench_cut_short_resumes_without_rerunning_its_campaigns(tmp_path):
+    """``resume``: the campaigns of an earlier bench that this one would make again (same
+    effects, plan, seed and drawn magnitudes) are taken from it, in the bench's order; one
+    that ended in an error, and those it never reached, are run. Other settings that
+    change a diagnosis are refused; each case keeps the digest of the code that ran it."""
+    ran: list[tuple] = []
+
+    def fake_map(fn, tasks):  # stands in for run_case: records what would be diagnosed
+        tasks = list(tasks)
+        ran.extend(t.key for t in tasks)
+        return [BenchCase(t.injected, dict(t.values), t.seed, "none", plan=t.plan_tag, code="fake") for t in tasks]
+
+    full = run_bench(["sensor_lag", "tubing_stiffness_roll"], 2, out=tmp_path / "a", map=fake_map)
+    assert len(ran) == len(full.cases) == 8 and full.settings["code"] == code_digest()
+    cut = BenchResult(full.cases[:2] + (BenchCase(full.cases[2].injected, dict(full.cases[2].values),
+                                                   full.cases[2].seed, "error", plan=full.cases[2].plan,
+                                                   error="RuntimeError: x"),), full.settings)
+    path = tmp_path / "cut.json"
+    path.write_text(json.dumps(cut.to_dict()))
+    ran.clear()
+    again = run_bench(["sensor_lag", "tubing_stiffness_roll"], 2, out=tmp_path / "b", map=fake_map,
+                      resume=read_bench(path), chunk=2)
+    assert [c.key for c in again.cases] == [c.key for c in full.cases]
+    assert ran == [c.key for c in full.cases[2:]]  # the error again, and the 5 never reached
+    assert all(c.code == "fake" for c in again.cases)
+    with pytest.raises(BenchError, match="second_round"):
+        run_bench(["sensor_lag"], 2, out=tmp_path / "c", map=fake_map, resume=cut, second_round=False)
+    (tmp_path / "bad.json").write_text("[1, 2]")
+    with pytest.raises(BenchError, match="bad.json"):
+        read_bench(tmp_path / "bad.json")
 
 
 def test_generator_applies_the_sensor_effects(tmp_path):
