@@ -407,14 +407,20 @@ class BenchResult:
         lines = [(f"gap bench: base = {self.settings.get('base')}, seeds = {self.settings.get('seeds')}, "
                   f"{len(self.cases)} campaigns")]
         conf = self.confusion()
-        rows = [r for r in ["none", *self.settings.get("effects", [])] if r in conf]
-        cols = sorted({d for v in conf.values() for d in v} | set(rows), key=lambda x: (x not in rows, rows.index(x) if x in rows else 0, x))
+        # every case label (an effect on an extended plan is its own row: "tubing_stiffness_roll@roll45"),
+        # in the bench's order
+        rows = list(dict.fromkeys(c.label for c in self.cases if c.label in conf))
+        # columns: the verdicts, the injected effects first (a row's effect without its plan tag)
+        known = list(dict.fromkeys(r.split("@")[0] for r in rows))
+        cols = sorted({d for v in conf.values() for d in v} | set(known),
+                      key=lambda x: (x not in known, known.index(x) if x in known else 0, x))
         abbrev = {c: _abbrev(c) for c in cols}
         lines.append("")
         lines.append("confusion matrix (rows: injected, columns: diagnosed):")
-        lines.append(f"{'':26s} " + " ".join(f"{abbrev[c]:>6s}" for c in cols))
+        w = max([26, *map(len, rows)])
+        lines.append(f"{'':{w}s} " + " ".join(f"{abbrev[c]:>6s}" for c in cols))
         for r in rows:
-            lines.append(f"{r:26s} " + " ".join(f"{conf[r].get(c, 0) or '.':>6}" for c in cols))
+            lines.append(f"{r:{w}s} " + " ".join(f"{conf[r].get(c, 0) or '.':>6}" for c in cols))
         lines.append("  columns: " + ", ".join(f"{abbrev[c]} = {c}" for c in cols))
         lines.append("")
         lines.append("campaigns (injected = drawn value; rank of the injected effect; leading finding; "

@@ -275,10 +275,11 @@ def param_estimates(fit: RefitResult, colour: float) -> dict[str, dict[str, floa
     and no sigma."""
     out = {}
     for i, f in enumerate(effect_fields(fit.effect)):
-        var = float(fit.cov_effect[i, i]) if fit.cov_effect.size else float("nan")
-        out[f] = {"value": float(fit.values[f]), "stderr": math.sqrt(max(var, 0.0) * colour) if var == var else None}
         if f in fit.unfitted:
             out[f] = {"value": float(fit.values[f]), "stderr": None, "fixed": True}
+            continue
+        var = float(fit.cov_effect[i, i]) if fit.cov_effect.size else float("nan")
+        out[f] = {"value": float(fit.values[f]), "stderr": math.sqrt(max(var, 0.0) * colour) if var == var else None}
     return out
 
 

@@ -133,6 +133,10 @@ def test_a_bench_cut_short_resumes_without_rerunning_its_campaigns(tmp_path):
     assert [c.key for c in again.cases] == [c.key for c in full.cases]
     assert ran == [c.key for c in full.cases[2:]]  # the error again, and the 5 never reached
     assert all(c.code == "fake" for c in again.cases)
+    # the confusion matrix has a row for each case label, an effect on its extended plan too
+    rows = {ln.split()[0]: ln.split()[1:] for ln in again.report().splitlines()[3:8] if ln.strip()}
+    assert set(rows) >= {"none", "sensor_lag", "tubing_stiffness_roll@roll45", "none@roll45"}, rows
+    assert rows["tubing_stiffness_roll@roll45"][0] == "2" and rows["none@roll45"][0] == "2"  # verdict none, 2 seeds
     with pytest.raises(BenchError, match="second_round"):
         run_bench(["sensor_lag"], 2, out=tmp_path / "c", map=fake_map, resume=cut, second_round=False)
     (tmp_path / "bad.json").write_text("[1, 2]")
