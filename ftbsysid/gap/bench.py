@@ -72,7 +72,11 @@ EXPECTED: dict[str, tuple[frozenset[str], frozenset[str] | None]] = {
                                                        "frequency:50-inf", "state:blowing:on"})),
     "blowing_dependent_damping": (_FREE, None),
     "aero_hysteresis": (_FREE, None),
-    "static_extrapolation": (_FREE, None),
+    # beyond the bench's edge (phi 20, gamma 10 deg: PLAN_REACH), where the divergence
+    # runs fast on its way to the stop
+    "static_extrapolation": (_FREE, frozenset({"state:phi_abs:15-30", "state:phi_abs:30-40", "state:phi_abs:40-inf",
+                                               "state:gamma_abs:10-20", "state:gamma_abs:20-inf", "time:near_stop",
+                                               "state:rate:0.5-2.0", "state:rate:2.0-inf"})),
     "sensor_lag": (_FREE, None),
     "accel_scale": (frozenset({"gamma_dd"}), None),
 }
