@@ -294,6 +294,7 @@ class GapProblem:
         self.i_a = np.array([names.index(n) for n in a], int)
         self.a_mu = np.array([float(v[0]) for v in a.values()])
         self.a_sig = np.array([float(v[1]) for v in a.values()])
+        self._step_inert: set[str] = set()  # effect fields whose step column is exactly 0 (jac)
 
     # -- x <-> pieces ----------------------------------------------------------------
     def split(self, x: np.ndarray) -> tuple[np.ndarray, Effects, np.ndarray]:
@@ -381,12 +382,19 @@ class GapProblem:
         return (self.prob.y.size if self.nf else 0) + sum(2 * st.win.size for st in self.data.step)
 
     # -- Jacobian: only the parts a parameter touches are recomputed -------------------
-    def jac(self, x: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    def jac(self, x: np.ndarray, steps: np.ndarray, r0: np.ndarray | None = None) -> np.ndarray:
+        """Forward-difference Jacobian of :meth:`residual` at ``x`` (steps ``steps``);
+        ``r0`` is ``residual(x)`` when the caller has it (the optimiser always does):
+        its free and step parts are not simulated again."""
         th, eff, ic = self.split(x)
         s = self.shifts(x)
         nfree = self.prob.y.size if self.nf else 0
-        r_free = self.free_residual(th, eff, ic, s).ravel() if self.nf else np.zeros(0)
-        r_step = self.step_residual(th, eff).ravel()
+        if r0 is not None:
+            n_step = sum(2 * st.win.size for st in self.data.step)
+            r_free, r_step = r0[:nfree], r0[nfree:nfree + n_step]
+        else:
+            r_free = self.free_residual(th, eff, ic, s).ravel() if self.nf else np.zeros(0)
+            r_step = self.step_residual(th, eff).ravel()
         J = np.zeros((nfree + r_step.size + self.n_s + self.i_a.size, self.n_x))
         J[nfree + r_step.size + self.n_s + np.arange(self.i_a.size), self.i_a] = 1.0 / self.a_sig
         if self.nf and self.n_g:
@@ -409,8 +417,14 @@ class GapProblem:
             thp, effp, icp = self.split(xp)
             if self.nf:
                 J[:nfree, j] = (self.free_residual(thp, effp, icp, s).ravel() - r_free) / steps[j]
-            if self.data.step:
-                J[nfree:nfree + r_step.size, j] = (self.step_residual(thp, effp).ravel() - r_step) / steps[j]
+            if self.data.step and not (_FAST_JAC and f in self._step_inert):
+                rp = self.step_residual(thp, effp).ravel()
+                if np.array_equal(rp, r_step):
+                    # the field does not enter a locked run at all (friction, cancellation,
+                    # sensors: the attitude is held): its step column stays 0, and is not
+                    # simulated again
+                    self._step_inert.add(f)
+                J[nfree:nfree + r_step.size, j] = (rp - r_step) / steps[j]
         if self.nf:
             p = self.prob
             pk = self.pk
@@ -477,8 +491,15 @@ _EXTEND = 3
 _EXTEND_REL = 1e-2
 
 
+#: The optimiser hands its residual to the Jacobian, and an effect field's step-run
+#: column found exactly 0 once is not simulated again (False: both are simulated every
+#: time; the same numbers, benchmarks/bench_refit.py compares the two).
+_FAST_JAC = True
+
+
 def _lm(fun, jac, x0, lo, hi, scale, max_iter: int) -> _Sol:
-    """Levenberg-Marquardt on the normal equations with the step clipped to the bounds.
+    """Levenberg-Marquardt on the normal equations with the step clipped to the bounds;
+    ``jac(x, r)`` is given the residual ``r = fun(x)`` it is evaluated at.
 
     The problems here have a few tens of parameters and tens of thousands of
     residuals: the normal equations are tiny, so this costs one Jacobian per iteration
@@ -490,7 +511,7 @@ def _lm(fun, jac, x0, lo, hi, scale, max_iter: int) -> _Sol:
     mu = 1e-3
     nfev = 1
     status = 0
-    J = jac(x)
+    J = jac(x, r)
     rel = np.inf
     for it in range(_EXTEND * max_iter):
         if it >= max_iter and rel < _EXTEND_REL:
@@ -526,7 +547,7 @@ def _lm(fun, jac, x0, lo, hi, scale, max_iter: int) -> _Sol:
             # score of the diagnosis (its thresholds are tens of units)
             status = 1
             break
-        J = jac(x)
+        J = jac(x, r)
     return _Sol(x=x, fun=r, jac=J, status=status, nfev=nfev)
 
 
@@ -652,7 +673,8 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
         r = prob.residual(x0)
         return RefitResult(effect, theta, {f: evals[f] for f in all_fields}, {}, float(r @ r), int(prob.n_data), 0,
                            np.zeros((0, 0)), True, 0, fixed=dict(fixed or {}), unfitted=unfitted)
-    sol = _lm(prob.residual, lambda v: prob.jac(v, np.where(v + steps > hi, -np.abs(steps), np.abs(steps))),
+    sol = _lm(prob.residual, lambda v, r: prob.jac(v, np.where(v + steps > hi, -np.abs(steps), np.abs(steps)),
+                                                     r if _FAST_JAC else None),
               x0, lo, hi, scale, max_nfev)
     x = sol.x
     th, eff, ic = prob.split(x)

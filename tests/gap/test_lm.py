@@ -12,7 +12,7 @@ def _rosenbrock():
     """r = (10 (x1 - x0^2), 1 - x0): minimum 0 at (1, 1); from (-1.2, 1) the path runs
     along the curved valley, a few per cent of the cost per step for tens of steps."""
     fun = lambda x: np.array([10.0 * (x[1] - x[0] ** 2), 1.0 - x[0]])  # noqa: E731
-    jac = lambda x: np.array([[-20.0 * x[0], 10.0], [-1.0, 0.0]])  # noqa: E731
+    jac = lambda x, r: np.array([[-20.0 * x[0], 10.0], [-1.0, 0.0]])  # noqa: E731
     return fun, jac
 
 
@@ -38,7 +38,7 @@ def test_a_slow_path_stops_at_the_budget(monkeypatch):
     steps with and without the extension."""
     fun0, jac0 = _rosenbrock()
     fun = lambda x: np.concatenate([[1000.0], fun0(x)])  # noqa: E731
-    jac = lambda x: np.vstack([np.zeros((1, 2)), jac0(x)])  # noqa: E731
+    jac = lambda x, r: np.vstack([np.zeros((1, 2)), jac0(x, r)])  # noqa: E731
     lo, hi, sc = np.full(2, -10.0), np.full(2, 10.0), np.ones(2)
     x0 = np.array([-1.2, 1.0])
     a = rf._lm(fun, jac, x0, lo, hi, sc, 4)
