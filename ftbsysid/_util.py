@@ -1,4 +1,4 @@
-"""Small helpers shared by every layer: atomic output and safe terminal text."""
+"""Small helpers shared by every layer: atomic output, JSON input and safe terminal text."""
 
 from __future__ import annotations
 
@@ -118,6 +118,24 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def read_json_object(path: str | os.PathLike[str], what: str, error: type[Exception]) -> dict[str, Any]:
+    """The JSON object held by file ``path`` (a ``what``: "parameter file"); a missing
+    or unreadable file, or one that holds no JSON object, raises ``error`` with one line
+    naming the file."""
+    import json
+
+    p = Path(path)
+    try:
+        d = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise error(f"{p}: no such {what}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise error(f"{p}: not a readable JSON {what} ({e})") from None
+    if not isinstance(d, dict):
+        raise error(f"{p}: the {what} must hold a JSON object")
+    return d
 
 
 def json_float(x: Any) -> Any:

@@ -13,12 +13,12 @@ parameter file (``--params``) overrides any field, e.g.::
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping
 
+from ftbsysid._util import read_json_object
 from ftbsysid.datasets.aero import AeroTruth
 from ftbsysid.model.effects import Effects
 from ftbsysid.model.params import ModelParams
@@ -269,16 +269,8 @@ class CampaignSpec:
     @classmethod
     def from_file(cls, path: str | Path) -> "CampaignSpec":
         """Read a JSON parameter file (see the module docstring)."""
-        p = Path(path)
-        try:
-            overrides = json.loads(p.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise BadSpec(f"{p}: no such parameter file") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise BadSpec(f"{p}: not a readable JSON parameter file ({e})") from None
-        if not isinstance(overrides, Mapping):
-            raise BadSpec(f"{p}: the parameter file must hold a JSON object")
-        return cls().updated(overrides, source=str(p))
+        overrides = read_json_object(path, "parameter file", BadSpec)
+        return cls().updated(overrides, source=str(Path(path)))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "CampaignSpec":

@@ -38,6 +38,7 @@ the result.
 
 from __future__ import annotations
 
+import functools
 import math
 import shutil
 import tempfile
@@ -51,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from ftbsysid._util import read_json_object
 from ftbsysid.model.effects import EFFECTS
 
 _FREE = frozenset({"phi", "gamma", "M_gamma_free", "gamma_dd"})
@@ -282,13 +284,21 @@ class BenchCase:
 
     @property
     def key(self) -> tuple:
-        """What makes a campaign: injected effects, plan tag, seed and drawn magnitudes."""
-        return (tuple(self.injected), self.plan, int(self.seed), tuple(sorted(self.values.items())))
+        """What makes a campaign (:func:`_case_key`)."""
+        return _case_key(self.injected, self.plan, self.seed, self.values)
 
 
+def _case_key(injected: Sequence[str], plan_tag: str, seed: int, values: Mapping[str, float]) -> tuple:
+    """What makes a campaign: injected effects, plan tag, seed and drawn magnitudes (a
+    resumed bench matches its campaigns by it)."""
+    return (tuple(injected), plan_tag, int(seed), tuple(sorted(values.items())))
+
+
+@functools.lru_cache(maxsize=1)
 def code_digest() -> str:
     """First 12 hex digits of the SHA-256 of the package's Python source (file names and
-    contents, in sorted order): which code diagnosed a campaign."""
+    contents, in sorted order): which code diagnosed a campaign. Read once per process,
+    when first asked: the source it imported, not an edit made while it runs."""
     import hashlib
 
     import ftbsysid
@@ -492,8 +502,8 @@ class CaseTask:
 
     @property
     def key(self) -> tuple:
-        """As :attr:`BenchCase.key`: the campaign this task makes."""
-        return (tuple(self.injected), self.plan_tag, int(self.seed), tuple(sorted(self.values.items())))
+        """The campaign this task makes (:func:`_case_key`)."""
+        return _case_key(self.injected, self.plan_tag, self.seed, self.values)
 
 
 def _localised(injected: Sequence[str], top: Any) -> bool:
@@ -715,16 +725,9 @@ def read_bench(path: str | Path) -> BenchResult:
     BenchError
         The file is missing, not JSON, or not a gap-bench document (one line, naming it).
     """
-    import json
-
     p = Path(path)
-    try:
-        d = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise BenchError(f"{p}: no such file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise BenchError(f"{p}: not a readable JSON document ({e})") from None
-    if not isinstance(d, dict) or d.get("schema") != "ftbsysid.gap-bench/1":
+    d = read_json_object(p, "gap-bench --json", BenchError)
+    if d.get("schema") != "ftbsysid.gap-bench/1":
         raise BenchError(f"{p}: not a gap-bench --json (schema ftbsysid.gap-bench/1)")
     try:
         return BenchResult.from_dict(d)

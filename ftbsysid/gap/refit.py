@@ -379,7 +379,12 @@ class GapProblem:
     @property
     def n_data(self) -> int:
         """Number of data residuals (without the prior rows)."""
-        return (self.prob.y.size if self.nf else 0) + sum(2 * st.win.size for st in self.data.step)
+        return (self.prob.y.size if self.nf else 0) + self.n_step_rows
+
+    @property
+    def n_step_rows(self) -> int:
+        """Number of step-run residuals (2 channels over each compared window)."""
+        return sum(2 * st.win.size for st in self.data.step)
 
     # -- Jacobian: only the parts a parameter touches are recomputed -------------------
     def jac(self, x: np.ndarray, steps: np.ndarray, r0: np.ndarray | None = None) -> np.ndarray:
@@ -390,8 +395,7 @@ class GapProblem:
         s = self.shifts(x)
         nfree = self.prob.y.size if self.nf else 0
         if r0 is not None:
-            n_step = sum(2 * st.win.size for st in self.data.step)
-            r_free, r_step = r0[:nfree], r0[nfree:nfree + n_step]
+            r_free, r_step = r0[:nfree], r0[nfree:nfree + self.n_step_rows]
         else:
             r_free = self.free_residual(th, eff, ic, s).ravel() if self.nf else np.zeros(0)
             r_step = self.step_residual(th, eff).ravel()

@@ -145,7 +145,7 @@ def test_a_stop_after_the_logs_ended_is_not_logged(tmp_path):
     from ftbsysid.gap.bench import bench_tasks
     from ftbsysid.ingest import IngestWarning
 
-    (task,) = [t for t in bench_tasks(["cancellation_delay"], 1, out=tmp_path / "b", null=False)]
+    (task,) = bench_tasks(["cancellation_delay"], 1, out=tmp_path / "b", null=False)
     spec = CampaignSpec.from_dict({"plan": dict(task.plan), "aero": dict(task.aero), "effects": dict(task.values)})
     make_campaign(tmp_path / "c", seed=0, spec=spec, truth_series=False)
     with warnings.catch_warnings(record=True) as caught:
