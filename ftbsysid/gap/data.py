@@ -13,7 +13,8 @@ Two kinds of record carry the model's errors:
 The noise floor comes from the data: the locked record before release (free runs),
 the records before the step and once it has settled (step runs), pooled over the runs
 of one blowing level whose records agree (:func:`pooled_sigma`). Never from the generator's settings. For the free
-runs it is the standard deviation of the locked record about its linear trend, not the
+runs it is the standard deviation of the locked record (until ``ACCEL_RELEASE_S``
+before release) about its linear trend, not the
 free fit's second-difference estimate: the reader's anti-alias boxcar and the resampling
 of the suspension channel onto the acquisition clock colour that channel's noise, and
 second differences of coloured noise under-read its variance (by some 10-20 % for
@@ -24,7 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -99,6 +100,29 @@ class StepRunData:
 
 
 @dataclass(frozen=True)
+class FloorError:
+    """How well one run's noise floor is known, per channel.
+
+    Attributes
+    ----------
+    rel_se : ndarray
+        Relative standard error of the floor's variance [-]: ``sqrt(2 phi / N)`` for the
+        N degrees of freedom behind it and the inflation ``phi`` of a sample variance by
+        the noise's own correlation (:func:`variance_inflation`); NaN where unknown.
+    phi : ndarray
+        That inflation of the noise's records [-] (1 for white noise): a sum of ``n``
+        squared samples of the noise over its variance scatters by ``sqrt(2 n phi)``.
+    pool : tuple of str
+        Per channel, the estimate the floor is: runs with the same key share one pooled
+        floor (:func:`pooled_sigma`), so they share its error too.
+    """
+
+    rel_se: np.ndarray
+    phi: np.ndarray
+    pool: tuple[str, ...]
+
+
+@dataclass(frozen=True)
 class GapData:
     """Free and step runs of a campaign, ready for the diagnosis.
 
@@ -110,11 +134,14 @@ class GapData:
         Per free run, the (n, 4) locked record before release (phi, gamma, M_gamma, gamma_dd)
         about its linear trend [rad, rad, N m, rad/s^2], for the noise floor and its spectrum
         (may have zero rows).
+    floor_error : dict
+        run_id -> :class:`FloorError` of its floor (empty: unknown).
     """
 
     free: tuple[FreeRunData, ...]
     step: tuple[StepRunData, ...]
     free_noise: tuple[np.ndarray, ...] = field(default_factory=tuple)
+    floor_error: Mapping[str, FloorError] = field(default_factory=dict)
 
     @property
     def run_ids(self) -> tuple[str, ...]:
@@ -124,7 +151,8 @@ class GapData:
         keep = set(run_ids)
         fi = [i for i, d in enumerate(self.free) if d.run_id in keep]
         return GapData(tuple(self.free[i] for i in fi), tuple(s for s in self.step if s.run_id in keep),
-                       tuple(self.free_noise[i] for i in fi) if self.free_noise else ())
+                       tuple(self.free_noise[i] for i in fi) if self.free_noise else (),
+                       {r: e for r, e in self.floor_error.items() if r in keep})
 
 
 def _detrended(arr: np.ndarray) -> np.ndarray:
@@ -202,6 +230,10 @@ def gap_data(campaign: Any, use_steps: bool = True) -> GapData:
     for run in runs:
         try:
             locked = run.segment("locked")
+            # the reader's boxcar smears gamma_dd's step at release into the last samples
+            # before it (seen: one sample some 25 floors off, which put the pooled floor
+            # of two runs 30 % high): not noise
+            locked = locked[locked["t"].to_numpy(float) < run.meta.event("release") - ACCEL_RELEASE_S]
             arr = np.column_stack([locked[c].to_numpy(float) for c in FREE_COLUMNS])
             arr = arr[np.all(np.isfinite(arr), axis=1)]
         except KeyError:
@@ -222,19 +254,122 @@ def gap_data(campaign: Any, use_steps: bool = True) -> GapData:
                 continue  # a step too small to see cannot show a transient's shape
     if not free and not steps:
         raise GapDataError("the campaign has no free and no usable step runs: nothing to compare the model with")
+    errors: dict[str, FloorError] = {}
     if free:
-        sig = pooled_sigma([d.sigma for d in free], noise, [float(d.cmu[0]) for d in free])
+        levels = [float(d.cmu[0]) for d in free]
+        pools = floor_pools(noise, levels)
+        sig = pooled_sigma([d.sigma for d in free], noise, levels, pools=pools)
         free = [replace(d, sigma=sg) for d, sg in zip(free, sig)]
+        errors.update(zip([d.run_id for d in free], floor_errors(noise, pools, "free")))
     if steps:
-        sig = pooled_sigma([s.sigma for s in steps], [s.noise for s in steps], [float(s.cmu[0]) for s in steps])
+        levels = [float(s.cmu[0]) for s in steps]
+        pools = floor_pools([s.noise for s in steps], levels)
+        sig = pooled_sigma([s.sigma for s in steps], [s.noise for s in steps], levels, pools=pools)
         steps = [replace(s, sigma=sg) for s, sg in zip(steps, sig)]
-    return GapData(tuple(free), tuple(steps), tuple(noise))
+        errors.update(zip([s.run_id for s in steps], floor_errors([s.noise for s in steps], pools, "step")))
+    return GapData(tuple(free), tuple(steps), tuple(noise), errors)
+
+
+def floor_pools(records: Sequence[np.ndarray], levels: Sequence[float], alpha: float = 0.01,
+                min_samples: int = 50) -> list[list[list[int]]]:
+    """Which runs' noise floors are one pooled estimate, per channel.
+
+    Runs of one blowing level whose records' variances a Brown-Forsythe (Levene, median)
+    test at ``alpha`` cannot tell apart are pooled; records shorter than ``min_samples``
+    are never pooled.
+
+    Returns
+    -------
+    list
+        Per channel, the groups (lists of run indices, two runs or more) pooled.
+    """
+    from scipy import stats
+
+    groups: dict[float, list[int]] = {}
+    for i, (lv, rec) in enumerate(zip(levels, records)):
+        if len(rec) >= min_samples:
+            groups.setdefault(round(float(lv), 4), []).append(i)
+    n_ch = max((np.asarray(r).shape[1] for r in records if np.ndim(r) == 2), default=0)
+    out: list[list[list[int]]] = [[] for _ in range(n_ch)]
+    for idx in groups.values():
+        if len(idx) < 2:
+            continue
+        for c in range(n_ch):
+            xs = [np.asarray(records[i][:, c], float) for i in idx]
+            if any(np.std(x) <= 0 for x in xs) or stats.levene(*xs, center="median").pvalue < alpha:
+                continue
+            out[c].append(list(idx))
+    return out
+
+
+def floor_errors(records: Sequence[np.ndarray], pools: Sequence[Sequence[Sequence[int]]], kind: str,
+                 min_samples: int = 50) -> list[FloorError]:
+    """:class:`FloorError` of each run's floor, for the ``pools`` of :func:`floor_pools`.
+
+    A pooled floor rests on the degrees of freedom of all its records, a run's own on
+    its record's; a record shorter than ``min_samples`` (the floor then came from
+    elsewhere) gives NaN and an inflation of 1. ``kind`` names the runs in the pool keys.
+    """
+    n_runs = len(records)
+    n_ch = len(pools)
+    se = np.full((n_runs, n_ch), np.nan)
+    infl = np.ones((n_runs, n_ch))
+    keys = [[f"{kind}:{i}:{c}" for c in range(n_ch)] for i in range(n_runs)]
+    for c in range(n_ch):
+        groups = [list(g) for g in pools[c]]
+        pooled = {i for g in groups for i in g}
+        groups += [[i] for i in range(n_runs) if i not in pooled and len(records[i]) >= min_samples]
+        for g in groups:
+            xs = [np.asarray(records[i][:, c], float) for i in g]
+            dof = np.array([x.size - 1 for x in xs], float)
+            phi = float(np.sum(dof * np.array([variance_inflation(x) for x in xs])) / np.sum(dof))
+            for i in g:
+                se[i, c] = math.sqrt(2.0 * phi / float(np.sum(dof)))
+                infl[i, c] = phi
+                keys[i][c] = f"{kind}:{g[0]}:{c}"
+    return [FloorError(se[i].copy(), infl[i].copy(), tuple(keys[i])) for i in range(n_runs)]
+
+
+def chi2_noise_sd(errors: Mapping[str, FloorError], ids: Sequence[str], sizes: Sequence[int], c: int,
+                  noise: bool = True) -> float:
+    """Standard deviation of the chi-square that noise alone leaves over runs ``ids``
+    (``sizes`` samples each) on channel ``c``.
+
+    ``sqrt(sum_r 2 n_r phi_r + sum over pooled floors (rel_se n)^2)``: the first term is
+    the noise's own scatter (``phi`` its correlation's inflation, 1 where unknown; left
+    out with ``noise=False``), the second the floors' errors, a floor's relative
+    variance error ``rel_se`` moving the chi-square of its ``n`` samples by ``rel_se n``
+    in every run whose floor is that one pooled estimate (0 where unknown).
+
+    Parameters
+    ----------
+    errors : mapping
+        run_id -> :class:`FloorError` (:attr:`GapData.floor_error`).
+    ids : sequence of str
+    sizes : sequence of int
+        Samples of each run in the chi-square.
+    c : int
+        Channel index within the runs' kind (free or step).
+    noise : bool
+        Include the noise's own scatter.
+    """
+    own = 0.0
+    per_pool: dict[str, list[float]] = {}
+    for r, m in zip(ids, sizes):
+        e = errors.get(r)
+        known = e is not None and c < len(e.pool)
+        own += 2.0 * m * (float(e.phi[c]) if known else 1.0)
+        if known and np.isfinite(e.rel_se[c]):
+            per_pool.setdefault(e.pool[c], [0.0, float(e.rel_se[c])])[0] += m
+    return math.sqrt((own if noise else 0.0) + sum((se * m) ** 2 for m, se in per_pool.values()))
 
 
 def pooled_sigma(sigmas: Sequence[np.ndarray], records: Sequence[np.ndarray], levels: Sequence[float],
-                 alpha: float = 0.01, min_samples: int = 50) -> list[np.ndarray]:
+                 alpha: float = 0.01, min_samples: int = 50,
+                 pools: Sequence[Sequence[Sequence[int]]] | None = None) -> list[np.ndarray]:
     """Noise floors pooled over the runs that share one: same blowing level, variances
-    that a Brown-Forsythe (Levene, median) test at ``alpha`` cannot tell apart.
+    that a Brown-Forsythe (Levene, median) test at ``alpha`` cannot tell apart
+    (:func:`floor_pools`).
 
     One run's record before release or before the step has a few hundred samples of
     coloured noise, so its standard deviation is uncertain by some 3 %, 6 % in the
@@ -256,27 +391,20 @@ def pooled_sigma(sigmas: Sequence[np.ndarray], records: Sequence[np.ndarray], le
         Level of the homogeneity test [-].
     min_samples : int
         Records shorter than this keep their own floor.
+    pools : sequence, optional
+        The groups of :func:`floor_pools` (computed here when not given).
 
     Returns
     -------
     list of ndarray
         The floors, pooled where the test allows.
     """
-    from scipy import stats
-
     out = [np.array(s, float).copy() for s in sigmas]
-    groups: dict[float, list[int]] = {}
-    for i, (lv, rec) in enumerate(zip(levels, records)):
-        if len(rec) >= min_samples:
-            groups.setdefault(round(float(lv), 4), []).append(i)
-    for idx in groups.values():
-        if len(idx) < 2:
-            continue
-        for c in range(out[idx[0]].size):
-            xs = [np.asarray(records[i][:, c], float) for i in idx]
-            if any(np.std(x) <= 0 for x in xs) or stats.levene(*xs, center="median").pvalue < alpha:
-                continue
-            dof = np.array([x.size - 1 for x in xs], float)
+    if pools is None:
+        pools = floor_pools(records, levels, alpha, min_samples)
+    for c, groups in enumerate(pools):
+        for idx in groups:
+            dof = np.array([records[i].shape[0] - 1 for i in idx], float)
             var = np.array([out[i][c] ** 2 for i in idx])
             pooled = math.sqrt(float(np.sum(dof * var) / np.sum(dof)))
             for i in idx:
@@ -284,27 +412,46 @@ def pooled_sigma(sigmas: Sequence[np.ndarray], records: Sequence[np.ndarray], le
     return out
 
 
+def _significant_acf(x: np.ndarray, max_lag: int = 50) -> tuple[np.ndarray, int]:
+    """Autocorrelation of ``x`` at lags 1, 2, ... up to the first one whose value is
+    inside the white-noise bound ``2 / sqrt(n)`` (that lag excluded), and the window
+    length L + 1 of :func:`inflation`'s Bartlett weights. Empty for fewer than 20 finite
+    samples or a constant record."""
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    n = x.size
+    if n < 20:
+        return np.zeros(0), 1
+    x = x - x.mean()
+    v = float(np.dot(x, x))
+    if v <= 0:
+        return np.zeros(0), 1
+    L = min(max_lag, n // 4)
+    f = np.fft.rfft(x, 2 * n)
+    acf = np.fft.irfft(f * np.conj(f))[: L + 1] / v
+    bound = 2.0 / math.sqrt(n)
+    k = 1
+    while k <= L and abs(acf[k]) >= bound:
+        k += 1
+    return acf[1:k], L + 1
+
+
 def inflation(x: np.ndarray, max_lag: int = 50) -> float:
     """Variance inflation of a mean of ``x`` for its own autocorrelation:
     ``1 + 2 sum_k (1 - k/L) rho_k`` over the lags where the correlation is still
     significant (Bartlett window), at least 1. Used to turn sample counts into
     effective ones for coloured noise."""
-    x = np.asarray(x, float)
-    x = x[np.isfinite(x)]
-    n = x.size
-    if n < 20:
-        return 1.0
-    x = x - x.mean()
-    v = float(np.dot(x, x))
-    if v <= 0:
-        return 1.0
-    L = min(max_lag, n // 4)
-    f = np.fft.rfft(x, 2 * n)
-    acf = np.fft.irfft(f * np.conj(f))[: L + 1] / v
-    bound = 2.0 / math.sqrt(n)
+    rho, w = _significant_acf(x, max_lag)
     s = 0.0
-    for k in range(1, L + 1):
-        if abs(acf[k]) < bound:
-            break
-        s += (1.0 - k / (L + 1)) * acf[k]
+    for k in range(1, rho.size + 1):
+        s += (1.0 - k / w) * rho[k - 1]
     return max(1.0, 1.0 + 2.0 * s)
+
+
+def variance_inflation(x: np.ndarray, max_lag: int = 50) -> float:
+    """Variance inflation of a sample *variance* of ``x`` for its own autocorrelation:
+    ``1 + 2 sum_k rho_k^2`` over the lags where the correlation is still significant,
+    at least 1 (Bartlett's formula for Gaussian noise: ``var(s^2) = 2 sigma^4 phi / n``).
+    White noise gives 1; AR(1) with coefficient a, ``(1 + a^2) / (1 - a^2)``."""
+    rho, _ = _significant_acf(x, max_lag)
+    return max(1.0, 1.0 + 2.0 * float(np.sum(rho ** 2)))

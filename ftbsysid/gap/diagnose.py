@@ -47,7 +47,7 @@ from ftbsysid.gap.candidates import (
     run_tasks,
     testability,
 )
-from ftbsysid.gap.data import GapData, GapDataError, gap_data, inflation
+from ftbsysid.gap.data import GapData, GapDataError, chi2_noise_sd, gap_data, inflation
 from ftbsysid.gap.refit import effect_fields, effect_start, effect_starts, residuals_by_run
 from ftbsysid.gap.residuals import Finding, _free_regions, _step_regions, localise
 from ftbsysid.model import ModelParams, StaticTables
@@ -149,7 +149,9 @@ class GapResult:
     findings : tuple of Finding
         Ranked regions (significant first).
     channels : dict
-        Per channel: rms ratio, whiteness and cross-correlation tests.
+        Per channel: rms ratio, the standard error the floor's own error gives it
+        (``floor_rms_se``, relative; None where unknown), whiteness and
+        cross-correlation tests.
     candidates : tuple of CandidateScore
         Ranked by held-out chi-square gain over the base (on the runs each effect can
         change; ``heldout_chi2`` is over those runs).
@@ -230,6 +232,10 @@ class GapResult:
                          f"  dAIC {c.d_aic:9.1f}  p {c.p_value:.1e}  {pv}{'  <- explains' if c.qualifies else ''}")
         for n, why in self.untestable.items():
             lines.append(f"  untestable: {n}: {why}")
+        fse = {k: c.get("floor_rms_se") for k, c in self.channels.items() if c.get("floor_rms_se") is not None}
+        if fse:
+            # a gap of a few per cent is only as real as the floor under it
+            lines.append("noise floor (rms) known to +-: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in fse.items()))
         if self.shrink:
             lines.append("held-out rms/noise before -> after: " + ", ".join(
                 f"{k} {b:.2f} -> {self.shrink['rms_after'].get(k, float('nan')):.2f}"
@@ -479,7 +485,7 @@ class GapDiagnosis:
             lr = (base_fit.chi2 - f.chi2) / colour
             p, note = p_value(n, lr, k)
             closed = _closed(data, {r: v for r, v in base_ho.items() if r in aff},
-                             {r: v for r, v in ho.items() if r in aff}, colour)
+                             {r: v for r, v in ho.items() if r in aff}, colour, alpha=s.alpha)
             shrink = _region_shrink(data, base_ho, ho, top) if top else None
             est = param_estimates(f, colour)
             # the fitted magnitude must be resolved (|value| >= min_z sigma in one field at
@@ -597,7 +603,7 @@ def _affected_runs(data: GapData, tables: StaticTables, fit: Any, name: str,
 
 
 def _closed(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[str, np.ndarray],
-            colour: float = 1.0, z: float = 2.0) -> float:
+            colour: float = 1.0, z: float = 2.0, alpha: float = 1e-3) -> float:
     """Fraction of the held-out gap above noise closed, over the channels where the
     candidate lowers the held-out chi-square demonstrably.
 
@@ -605,11 +611,23 @@ def _closed(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[str,
     paired difference on the same samples (``2 sqrt(colour sum (b - a)^2)``, as for the
     ties): a channel the candidate does not demonstrably change would add only its floor
     error to the gap (the floor of some 3600 coloured samples is uncertain by some 100
-    chi-square units, of the order of a small effect's whole gap). Where a channel's
-    gain exceeds its gap above the measured floor (the candidate goes below it), the floor
-    was high by at least the difference: the gap there is taken as the gain (closed).
+    chi-square units, of the order of a small effect's whole gap). On a channel that
+    counts, the gap is the gain plus what is left above the floor, ``sa - n``, when that
+    is significant at ``alpha`` (one-sided, the level of the findings): beyond
+    ``norm.isf(alpha)`` standard deviations of the chi-square that a model without
+    error would leave there (:func:`ftbsysid.gap.data.chi2_noise_sd`: the noise's own
+    scatter and its floor's error). What is left within them, or below the floor, is
+    not a gap the data can show, and counts as closed (seen: a 4 ms sensor lag whose
+    held-out gamma residual went from 1.050 to 1.045 noise units, the null campaign of
+    the same seed at 1.046, its in-motion noise against the truth at 1.049: the floor
+    9 % low in chi-square, 2.2 of its standard errors; the lag's gain a tenth of that
+    excess, and a fraction over the whole excess read 27 %).
     """
+    from scipy import stats
+
+    z_left = float(stats.norm.isf(alpha))
     gain = gap = 0.0
+    errors = getattr(data, "floor_error", None) or {}
     for run_ids in ([d.run_id for d in data.free], [s.run_id for s in data.step]):
         ids = [r for r in run_ids if r in before and r in after]
         if not ids:
@@ -623,8 +641,11 @@ def _closed(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[str,
             n = sum(x.size for x in b)
             g = sb - sa
             if g > 0 and g > z * 2.0 * math.sqrt(max(colour, 1.0) * d2):
+                left = sa - n
+                if left <= z_left * chi2_noise_sd(errors, ids, [x.size for x in b], c):
+                    left = 0.0
                 gain += g
-                gap += max(sb - n, g)
+                gap += g + max(left, 0.0)
     return float(min(gain / gap, 1.0)) if gap > 0 else 0.0
 
 

@@ -146,7 +146,8 @@ def scan_start(data: GapData, tables: StaticTables, theta: np.ndarray, name: str
     chi2 : float
         That cost [noise units squared].
     """
-    head = GapData(tuple(d.head(horizon) for d in data.free), data.step, data.free_noise) if horizon < 1.0 else data
+    head = (GapData(tuple(d.head(horizon) for d in data.free), data.step, data.free_noise, data.floor_error)
+            if horizon < 1.0 else data)
     best, best_c = None, np.inf
     x = []
     for d in head.free:
@@ -617,7 +618,7 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
         vals = dict(start or {})
         th = base
         for h in horizons[:-1]:
-            head = GapData(tuple(d.head(h) for d in data.free), data.step, data.free_noise)
+            head = GapData(tuple(d.head(h) for d in data.free), data.step, data.free_noise, data.floor_error)
             r = refit(head, tables, th, effect, ics=x_ics, start=vals or None, max_nfev=max_nfev, vary=vary,
                       fix_globals=fix_globals, shifts=x_s, clock_offsets=clock_offsets, fixed=fixed,
                       anchor=anchor)

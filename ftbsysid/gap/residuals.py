@@ -26,7 +26,7 @@ import numpy as np
 from scipy import stats
 from scipy.signal import welch
 
-from ftbsysid.gap.data import FREE_CHANNELS, STEP_CHANNELS, GapData, inflation
+from ftbsysid.gap.data import FREE_CHANNELS, STEP_CHANNELS, GapData, chi2_noise_sd, inflation
 
 DEG = math.pi / 180.0
 _BANDS = ((0.0, 2.0), (2.0, 10.0), (10.0, 50.0), (50.0, math.inf))
@@ -210,7 +210,11 @@ def localise(data: GapData, residuals: Mapping[str, np.ndarray], *, min_ratio: f
         for c, ch in enumerate(chans):
             rs = [residuals[d.run_id][:, c] for d in runs]
             allr = np.concatenate(rs)
+            # how well the floor itself is known: the rms ratio's standard error from it
+            fse = 0.5 * chi2_noise_sd(data.floor_error, [d.run_id for d in runs], [x.size for x in rs], c,
+                                      noise=False) / max(allr.size, 1)
             summary[ch] = {"runs": group, "rms_ratio": float(np.sqrt(np.mean(allr ** 2))), "n": int(allr.size),
+                           "floor_rms_se": float(fse) if data.floor_error else None,
                            **_whiteness(rs),
                            **(_xcorr(rs, [np.nan_to_num(d.y[:, c]) for d in runs]) if group == "free" else {})}
     return found, summary

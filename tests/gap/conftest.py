@@ -4,6 +4,7 @@ one unmodelled effect switched on at a clearly detectable magnitude (fixed seeds
 from __future__ import annotations
 
 import copy
+import json
 from pathlib import Path
 
 import pytest
@@ -65,3 +66,25 @@ def gravity_dead_time_campaign(tmp_path_factory, small_plan):
 def accel_campaign(tmp_path_factory, small_plan):
     """The accelerometers read 3 % high (0.6 of the realistic range's top, 0.05)."""
     return _make(tmp_path_factory, small_plan, "gap_acc", {"accel_scale": 0.03})
+
+
+def _diagnose(folder, candidates, **settings):
+    import ftbsysid
+    from ftbsysid.datasets import load_truth
+    from ftbsysid.gap import GapDiagnosis, GapSettings
+
+    camp = ftbsysid.load_campaign(folder)
+    truth = load_truth(folder)
+    res = GapDiagnosis(GapSettings(candidates=candidates, **settings)).fit(camp, base=truth.spec.model,
+                                                                           tables=truth.tables())
+    json.dumps(res.to_dict(), allow_nan=False)  # the document is JSON-safe
+    return res
+
+
+@pytest.fixture(scope="session")
+def diagnose_blind():
+    """``diagnose_blind(folder, candidates, **settings)``: the diagnosis of a campaign
+    against its true base model and tables (so that a test isolates the diagnosis from
+    the identification's errors; the dynamic parameters are refitted anyway), not told
+    what the truth holds beyond them."""
+    return _diagnose

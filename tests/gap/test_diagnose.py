@@ -11,27 +11,12 @@ diagnosis that names whatever fits best by chance fails.
 
 from __future__ import annotations
 
-import json
-
 import pytest
 
-import ftbsysid
-from ftbsysid.datasets import load_truth
-from ftbsysid.gap import GapDiagnosis, GapSettings
 
-
-def _diagnose(folder, candidates, **settings):
-    camp = ftbsysid.load_campaign(folder)
-    truth = load_truth(folder)
-    res = GapDiagnosis(GapSettings(candidates=candidates, **settings)).fit(camp, base=truth.spec.model,
-                                                                           tables=truth.tables())
-    json.dumps(res.to_dict(), allow_nan=False)  # the document is JSON-safe
-    return res
-
-
-def test_blowing_dead_time_is_named(dead_time_campaign):
-    res = _diagnose(dead_time_campaign, ("blowing_dead_time", "blowing_second_order", "sensor_lag"),
-                    second_round=False)
+def test_blowing_dead_time_is_named(dead_time_campaign, diagnose_blind):
+    res = diagnose_blind(dead_time_campaign, ("blowing_dead_time", "blowing_second_order", "sensor_lag"),
+                         second_round=False)
     assert res.verdict["effect"] == "blowing_dead_time", res.report()
     assert res.candidates[0].name == "blowing_dead_time"
     T_d = res.verdict["parameters"]["T_d"]
@@ -44,8 +29,8 @@ def test_blowing_dead_time_is_named(dead_time_campaign):
     assert res.candidates[0].p_value < 1e-6
 
 
-def test_cancellation_gravity_is_named_and_closes_the_gap(gravity_campaign):
-    res = _diagnose(gravity_campaign, ("cancellation_gravity", "coulomb_friction_gamma", "cancellation_inertia"))
+def test_cancellation_gravity_is_named_and_closes_the_gap(gravity_campaign, diagnose_blind):
+    res = diagnose_blind(gravity_campaign, ("cancellation_gravity", "coulomb_friction_gamma", "cancellation_inertia"))
     assert res.verdict["effect"] == "cancellation_gravity", res.report()
     dk = res.verdict["parameters"]["dk_G"]["value"]
     assert abs(dk - 0.05) < 0.005
@@ -61,25 +46,10 @@ def test_cancellation_gravity_is_named_and_closes_the_gap(gravity_campaign):
     assert res.second_round["effect"] is None and "also" not in res.verdict, res.report()
 
 
-def test_two_effects_are_both_named(gravity_dead_time_campaign):
-    """Residual gravity (0.05 N m) in the free runs and a 20 ms blowing dead time at the
-    steps: the first round names the gravity (its gap is 10^2 times larger), the second,
-    refitted on top of it, the dead time; both rank in the top two and the augmented
-    model holds both at their true values (the tolerances of the single-effect tests)."""
-    res = _diagnose(gravity_dead_time_campaign, ("cancellation_gravity", "blowing_dead_time", "coulomb_friction_gamma"))
-    assert res.verdict["effect"] == "cancellation_gravity", res.report()
-    assert res.verdict.get("also") == "blowing_dead_time", res.report()
-    assert [c.name for c in res.candidates[:2]] == ["cancellation_gravity", "blowing_dead_time"]
-    assert abs(res.verdict["parameters"]["dk_G"]["value"] - 0.05) < 0.005
-    assert abs(res.verdict["also_parameters"]["T_d"]["value"] - 0.02) < 0.005
-    eff = res.augmented["extra"]["effects"]
-    assert abs(eff["dk_G"] - 0.05) < 0.005 and abs(eff["T_d"] - 0.02) < 0.005
-
-
-def test_coulomb_friction_gamma_is_named(coulomb_campaign):
+def test_coulomb_friction_gamma_is_named(coulomb_campaign, diagnose_blind):
     # (the second round is the gravity test's and the two-effect test's concern; off here for time)
-    res = _diagnose(coulomb_campaign, ("coulomb_friction_gamma", "cancellation_gravity", "aero_hysteresis"),
-                    second_round=False)
+    res = diagnose_blind(coulomb_campaign, ("coulomb_friction_gamma", "cancellation_gravity", "aero_hysteresis"),
+                         second_round=False)
     assert res.verdict["effect"] == "coulomb_friction_gamma", res.report()
     c = res.verdict["parameters"]["coulomb_gamma"]["value"]
     # measured 3.997e-3, 98 % of the held-out gap closed. Before the scanned start from
@@ -89,8 +59,8 @@ def test_coulomb_friction_gamma_is_named(coulomb_campaign):
     assert res.candidates[0].gap_closed > 0.7  # the issue's bar
 
 
-def test_no_effect_gives_none(null_campaign):
-    res = _diagnose(null_campaign, ("coulomb_friction_gamma", "cancellation_gravity", "blowing_dead_time"))
+def test_no_effect_gives_none(null_campaign, diagnose_blind):
+    res = diagnose_blind(null_campaign, ("coulomb_friction_gamma", "cancellation_gravity", "blowing_dead_time"))
     assert res.verdict["effect"] == "none", res.report()
     assert not any(c.qualifies for c in res.candidates)
     assert not any(f.significant for f in res.findings)

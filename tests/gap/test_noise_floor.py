@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
-import numpy as np
+import copy
+import tempfile
+from pathlib import Path
 
-from ftbsysid.gap.data import pooled_sigma
+import numpy as np
+import pytest
+
+from ftbsysid.gap.data import floor_errors, floor_pools, pooled_sigma, variance_inflation
 
 
 def _records(rng, sigmas, n=400):
@@ -68,3 +73,106 @@ def test_step_floor_uses_the_settled_hold_too(null_campaign):
         assert np.allclose(np.polyfit(k, settled, 1)[0], 0.0, atol=1e-6 * s.sigma.max())
         own = np.sqrt(np.sum(s.noise ** 2, axis=0) / (len(s.noise) - 3))
         assert np.all(np.abs(s.sigma / own - 1.0) < 0.1)  # pooled over runs: within the runs' scatter
+
+
+def _ar1(rng, a, shape):
+    w = rng.standard_normal(shape)
+    x = np.empty(shape)
+    x[0] = w[0] / np.sqrt(1 - a * a)
+    for i in range(1, shape[0]):
+        x[i] = a * x[i - 1] + w[i]
+    return x
+
+
+def test_floor_error_predicts_the_scatter_of_a_pooled_floor():
+    """Four runs of AR(1) noise (coefficient 0.6, 400 samples, 2 channels), two at each of
+    two blowing levels: each floor is pooled over the two runs of its level, 798 degrees
+    of freedom, and a sample variance of this noise is inflated by (1 + a^2) / (1 - a^2)
+    = 2.125 (Bartlett), so the floor's variance is uncertain by sqrt(2 x 2.125 / 798) =
+    7.3 %. Over 400 draws the predicted error must match the measured scatter of run 0's
+    floor within 15 % (the sd of a sd from 400 draws is 3.5 %). Ignoring the colour
+    predicts 5.0 % (ratio 1.46), ignoring the pooling 10.3 % (0.71), pooling across the
+    levels 5.2 % (1.41)."""
+    rng = np.random.default_rng(21)
+    a, levels = 0.6, [0.0, 0.0, 0.02, 0.02]
+    true_var = 1.0 / (1 - a * a)
+    rel, pred, phis = [], [], []
+    for _ in range(400):
+        recs = [_ar1(rng, a, (400, 2)) for _ in range(4)]
+        recs = [r - r.mean(axis=0) for r in recs]
+        sig = [np.std(r, axis=0, ddof=1) for r in recs]
+        pools = floor_pools(recs, levels)
+        out = pooled_sigma(sig, recs, levels, pools=pools)
+        err = floor_errors(recs, pools, "free")
+        rel.append(out[0][0] ** 2 / true_var - 1.0)
+        pred.append(err[0].rel_se[0])
+        phis.append(err[0].phi[0])
+        if len(pools[0]) == 2:  # pooled by level (the homogeneity test splits ~1 % of draws)
+            assert err[0].pool[0] == err[1].pool[0] != err[2].pool[0] == err[3].pool[0]
+    ratio = np.std(rel) / np.mean(pred)
+    assert 0.85 < ratio < 1.15, (ratio, np.std(rel), np.mean(pred))
+    assert np.mean(pred) == pytest.approx(np.sqrt(2 * 2.125 / 798), rel=0.1)
+    assert np.mean(phis) == pytest.approx(2.125, rel=0.1)
+
+
+def test_variance_inflation_of_white_and_coloured_noise():
+    """White noise: 1 (within the truncation's noise); AR(1) 0.8: (1 + 0.64) / 0.36 = 4.56."""
+    rng = np.random.default_rng(5)
+    assert variance_inflation(rng.standard_normal(5000)) < 1.05
+    assert variance_inflation(_ar1(rng, 0.8, (20000,))) == pytest.approx(4.56, rel=0.1)
+
+
+def test_a_short_record_has_an_unknown_floor_error():
+    rng = np.random.default_rng(6)
+    recs = [rng.standard_normal((30, 2)), rng.standard_normal((400, 2))]
+    err = floor_errors(recs, floor_pools(recs, [0.0, 0.0]), "free")
+    assert np.all(np.isnan(err[0].rel_se)) and np.all(err[0].phi == 1.0)
+    # white noise, its own 399 degrees of freedom: sqrt(2 / 399) = 7.1 %
+    assert np.allclose(err[1].rel_se, np.sqrt(2 / 399), rtol=0.1)
+    assert err[0].pool != err[1].pool
+
+
+def test_floor_error_matches_the_in_motion_noise(small_plan):
+    """Truth-based: the generator knows the noiseless histories, so the chi-square of the
+    free runs' real in-motion noise (measured minus true, over the floor) is known. Its
+    departure from N, over the sd of :func:`chi2_noise_sd` (the noise's own scatter and
+    the floor's error), must be a standard normal: over 12 campaigns of 4 free runs,
+    phi, gamma and gamma_dd (the suspension's clock offset fitted, within +-1 ms), a mean
+    within 0.6 (3 of its standard errors) and an sd within 0.6 to 1.6, and per channel
+    a mean within 0.9 and an sd within 0.5 to 1.7. Without the
+    floor's error, the sd of the chi-square is some half of what it is (the floor from
+    ~2000 coloured locked samples against ~4000 in motion) and the z-scores scatter with
+    sd 2. With the locked record taken up to the release itself, the step of gamma_dd
+    that the reader's boxcar smears into its last samples puts the floor high (on the
+    bench's plan: mean z -0.99, sd 1.85 for gamma_dd; here -1.26, 1.94)."""
+    import ftbsysid
+    from ftbsysid.datasets import CampaignSpec, load_truth, make_campaign
+    from ftbsysid.gap.data import chi2_noise_sd, gap_data
+
+    d = copy.deepcopy(small_plan)
+    d["plan"].update({"phi_sweep_deg": [0], "gamma_sweep_deg": [0], "phi_sweep_cmu": [0.0], "n_free": 4,
+                      "free_cmu": [0.0, 0.02]})
+    spec = CampaignSpec.from_dict(d)
+    zs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in range(12):
+            folder = Path(tmp) / f"c{seed}"
+            make_campaign(folder, seed=seed, spec=spec, truth_series=True)
+            data, truth = gap_data(ftbsysid.load_campaign(folder)), load_truth(folder)
+            for c, name in ((0, "phi"), (1, "gamma"), (3, "gamma_dd")):
+                chi, sizes = 0.0, []
+                for run in data.free:
+                    s = truth.series(run.run_id)
+                    # gamma and gamma_dd come from the suspension's computer: its clock's
+                    # residual offset after the reader's alignment is fitted in the
+                    # diagnosis, and here
+                    shifts = np.linspace(-1e-3, 1e-3, 41) if c else [0.0]
+                    chi += min(float(np.sum(((run.y[:, c] - np.interp(run.t0 + run.t + dt, s["t"], s[name]))
+                                             / run.sigma[c]) ** 2)) for dt in shifts)
+                    sizes.append(run.t.size)
+                sd = chi2_noise_sd(data.floor_error, [r.run_id for r in data.free], sizes, c)
+                zs.append((chi - sum(sizes)) / sd)
+    zs = np.array(zs).reshape(-1, 3)  # measured: means 0.13, 0.02, -0.18; sds 0.79, 1.25, 1.23
+    assert np.all(np.abs(zs.mean(axis=0)) < 0.9), zs  # 3 standard errors of a mean of 12
+    assert np.all((0.5 < zs.std(axis=0, ddof=1)) & (zs.std(axis=0, ddof=1) < 1.7)), zs
+    assert abs(zs.mean()) < 0.6 and 0.6 < zs.std(ddof=1) < 1.6, zs
