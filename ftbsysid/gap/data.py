@@ -232,7 +232,7 @@ def gap_data(campaign: Any, use_steps: bool = True) -> GapData:
             locked = run.segment("locked")
             # the reader's boxcar smears gamma_dd's step at release into the last samples
             # before it (seen: one sample some 25 floors off, which put the pooled floor
-            # of two runs 30 % high): not noise
+            # of two runs 30 % high in sd): not noise
             locked = locked[locked["t"].to_numpy(float) < run.meta.event("release") - ACCEL_RELEASE_S]
             arr = np.column_stack([locked[c].to_numpy(float) for c in FREE_COLUMNS])
             arr = arr[np.all(np.isfinite(arr), axis=1)]
