@@ -147,6 +147,10 @@ class GapData:
     def run_ids(self) -> tuple[str, ...]:
         return tuple(d.run_id for d in self.free) + tuple(s.run_id for s in self.step)
 
+    def head(self, fraction: float) -> "GapData":
+        """The same data with each free run cut to its first ``fraction`` [-]."""
+        return replace(self, free=tuple(d.head(fraction) for d in self.free))
+
     def subset(self, run_ids: Sequence[str]) -> "GapData":
         keep = set(run_ids)
         fi = [i for i, d in enumerate(self.free) if d.run_id in keep]
@@ -254,20 +258,22 @@ def gap_data(campaign: Any, use_steps: bool = True) -> GapData:
                 continue  # a step too small to see cannot show a transient's shape
     if not free and not steps:
         raise GapDataError("the campaign has no free and no usable step runs: nothing to compare the model with")
-    errors: dict[str, FloorError] = {}
-    if free:
-        levels = [float(d.cmu[0]) for d in free]
-        pools = floor_pools(noise, levels)
-        sig = pooled_sigma([d.sigma for d in free], noise, levels, pools=pools)
-        free = [replace(d, sigma=sg) for d, sg in zip(free, sig)]
-        errors.update(zip([d.run_id for d in free], floor_errors(noise, pools, "free")))
-    if steps:
-        levels = [float(s.cmu[0]) for s in steps]
-        pools = floor_pools([s.noise for s in steps], levels)
-        sig = pooled_sigma([s.sigma for s in steps], [s.noise for s in steps], levels, pools=pools)
-        steps = [replace(s, sigma=sg) for s, sg in zip(steps, sig)]
-        errors.update(zip([s.run_id for s in steps], floor_errors([s.noise for s in steps], pools, "step")))
+    free, errors = _pool_floors(free, list(noise), "free")
+    steps, step_errors = _pool_floors(steps, [s.noise for s in steps], "step")
+    errors.update(step_errors)
     return GapData(tuple(free), tuple(steps), tuple(noise), errors)
+
+
+def _pool_floors(runs: list[Any], records: list[np.ndarray], kind: str) -> tuple[list[Any], dict[str, FloorError]]:
+    """``runs`` (free or step data) with their floors pooled by blowing level
+    (:func:`pooled_sigma`), and run_id -> the error of each floor."""
+    if not runs:
+        return runs, {}
+    levels = [float(d.cmu[0]) for d in runs]
+    pools = floor_pools(records, levels)
+    sig = pooled_sigma([d.sigma for d in runs], records, levels, pools=pools)
+    errors = dict(zip([d.run_id for d in runs], floor_errors(records, pools, kind)))
+    return [replace(d, sigma=sg) for d, sg in zip(runs, sig)], errors
 
 
 def floor_pools(records: Sequence[np.ndarray], levels: Sequence[float], alpha: float = 0.01,

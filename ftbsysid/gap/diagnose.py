@@ -627,7 +627,6 @@ def _closed(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[str,
 
     z_left = float(stats.norm.isf(alpha))
     gain = gap = 0.0
-    errors = getattr(data, "floor_error", None) or {}
     for run_ids in ([d.run_id for d in data.free], [s.run_id for s in data.step]):
         ids = [r for r in run_ids if r in before and r in after]
         if not ids:
@@ -642,7 +641,7 @@ def _closed(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[str,
             g = sb - sa
             if g > 0 and g > z * 2.0 * math.sqrt(max(colour, 1.0) * d2):
                 left = sa - n
-                if left <= z_left * chi2_noise_sd(errors, ids, [x.size for x in b], c):
+                if left <= z_left * chi2_noise_sd(data.floor_error, ids, [x.size for x in b], c):
                     left = 0.0
                 gain += g
                 gap += g + max(left, 0.0)

@@ -146,8 +146,7 @@ def scan_start(data: GapData, tables: StaticTables, theta: np.ndarray, name: str
     chi2 : float
         That cost [noise units squared].
     """
-    head = (GapData(tuple(d.head(horizon) for d in data.free), data.step, data.free_noise, data.floor_error)
-            if horizon < 1.0 else data)
+    head = data.head(horizon) if horizon < 1.0 else data
     best, best_c = None, np.inf
     x = []
     for d in head.free:
@@ -618,8 +617,7 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
         vals = dict(start or {})
         th = base
         for h in horizons[:-1]:
-            head = GapData(tuple(d.head(h) for d in data.free), data.step, data.free_noise, data.floor_error)
-            r = refit(head, tables, th, effect, ics=x_ics, start=vals or None, max_nfev=max_nfev, vary=vary,
+            r = refit(data.head(h), tables, th, effect, ics=x_ics, start=vals or None, max_nfev=max_nfev, vary=vary,
                       fix_globals=fix_globals, shifts=x_s, clock_offsets=clock_offsets, fixed=fixed,
                       anchor=anchor)
             th, x_ics, vals, x_s = r.theta, dict(r.ics), dict(r.values), dict(r.shifts)

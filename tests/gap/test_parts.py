@@ -181,7 +181,7 @@ def test_gap_closed_counts_only_channels_the_candidate_demonstrably_changes():
     g1 = float(np.sum(before[:, 1] ** 2) - np.sum(after[:, 1] ** 2))
     assert 0 < g1 < 2 * 2 * math.sqrt(float(np.sum((before[:, 1] - after[:, 1]) ** 2)))  # not demonstrable
     data = types.SimpleNamespace(free=[types.SimpleNamespace(run_id="a"), types.SimpleNamespace(run_id="b")],
-                                 step=[])
+                                 step=[], floor_error={})
     split = lambda x: {"a": x[: n // 2], "b": x[n // 2:]}  # noqa: E731
     assert _closed(data, split(before), split(after)) == pytest.approx(4670 / 5120, abs=1e-3)
     assert _closed(data, split(before[:, 1:2]), split(after[:, 1:2])) == 0.0
@@ -214,7 +214,7 @@ def test_gap_closed_leaves_what_the_floor_error_allows():
     before, after = (e + m)[:, None], (e + math.sqrt(0.12) * m)[:, None]
     split = lambda x: {"a": x[: n // 2], "b": x[n // 2:]}  # noqa: E731
     runs = [types.SimpleNamespace(run_id="a"), types.SimpleNamespace(run_id="b")]
-    bare = types.SimpleNamespace(free=runs, step=[])
+    bare = types.SimpleNamespace(free=runs, step=[], floor_error={})
     assert _closed(bare, split(before), split(after)) == pytest.approx(0.88, abs=1e-3)
 
     def errs(pools):
