@@ -466,7 +466,9 @@ class BadGapInput(ValueError):
 def gap_bench(
     effects: str | None = typer.Option(None, "--effects", help="Comma-separated effects to inject one at a time "
                                           "(default: every effect the bench can inject; none: only the null case)."),
-    seeds: int = typer.Option(3, "--seeds", help="Campaigns (seeds 0..N-1) per effect and for the null case."),
+    seeds: int = typer.Option(3, "--seeds", help="Campaigns (seeds K..K+N-1) per effect and for the null case."),
+    first_seed: int = typer.Option(0, "--first-seed", metavar="K", help="The first seed (a long bench split by seed: "
+                                   "--seeds 2 --first-seed 1 makes seeds 1 and 2 of a --seeds 3 bench)."),
     base: str = typer.Option("truth", "--base", help="Base model given to the diagnosis: truth (the generator's, "
                              "without the effect) or identify (the toolkit's own identification)."),
     pairs: bool = typer.Option(False, "--pairs", help="Also the two-effect campaigns (both effects must be ranked)."),
@@ -516,7 +518,7 @@ def gap_bench(
 
             res = run_bench(names, seeds, base=base, pairs=pair_list, null=null, out=out, map=ex,
                             pair_seeds=pair_seeds, chunk=2 * max(1, workers), progress=progress,
-                            second_round=second_round, resume=earlier)
+                            second_round=second_round, resume=earlier, first_seed=first_seed)
         if not quiet:
             typer.echo(res.report())
         if json_out is not None:

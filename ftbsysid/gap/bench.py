@@ -418,7 +418,9 @@ class BenchResult:
 
     def report(self) -> str:
         """The bench table: confusion matrix, per-case lines, rates, shrink, pairs."""
-        lines = [(f"gap bench: base = {self.settings.get('base')}, seeds = {self.settings.get('seeds')}, "
+        s0, ns = self.settings.get("first_seed", 0), self.settings.get("seeds")
+        span = f" ({s0}..{s0 + ns - 1})" if s0 and isinstance(ns, int) else ""
+        lines = [(f"gap bench: base = {self.settings.get('base')}, seeds = {ns}{span}, "
                   f"{len(self.cases)} campaigns")]
         conf = self.confusion()
         # every case label (an effect on an extended plan is its own row: "tubing_stiffness_roll@roll45"),
@@ -567,12 +569,14 @@ def run_case(task: CaseTask) -> BenchCase:
 def bench_tasks(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str = "truth",
                 pairs: bool | Sequence[tuple[str, str]] = False, null: bool = True, out: str | Path | None = None,
                 min_fraction: float = 0.3, pair_seeds: int | None = None,
-                second_round: bool = True) -> list[CaseTask]:
+                second_round: bool = True, first_seed: int = 0) -> list[CaseTask]:
     """The campaigns of a bench (see :func:`run_bench` for the parameters)."""
     if base not in ("truth", "identify"):
         raise BenchError(f"--base must be truth or identify, got {base!r}")
     if int(seeds) < 1:
         raise BenchError(f"--seeds must be >= 1, got {seeds}")
+    if int(first_seed) < 0:
+        raise BenchError(f"--first-seed must be >= 0, got {first_seed}")
     names = _names(effects)
     bad = [n for n in names if n not in EFFECTS]
     if bad:
@@ -595,11 +599,12 @@ def bench_tasks(effects: Sequence[str] | None = None, seeds: int = 3, *, base: s
         # the null case on each extended plan too
         cases += [((), tag) for tag in dict.fromkeys(_reach_tag((n,)) for n in names if n in PLAN_REACH)]
     # seed by seed (every case once before any twice): a bench cut short still covers all
-    for seed in range(int(seeds)):
+    s0 = int(first_seed)
+    for seed in range(s0, s0 + int(seeds)):
         for inj, tag in cases:
             tasks.append(_task(inj, seed, root, base, plan, min_fraction, second_round, tag))
     for p in pair_list:
-        for seed in range(int(pair_seeds if pair_seeds is not None else seeds)):
+        for seed in range(s0, s0 + int(pair_seeds if pair_seeds is not None else seeds)):
             tasks.append(_task(tuple(p), seed, root, base, plan, min_fraction, second_round, _reach_tag(p)))
     return tasks
 
@@ -633,7 +638,7 @@ def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str
               map: Callable[..., Iterable[Any]] = map, min_fraction: float = 0.3, pair_seeds: int | None = None,
               keep: bool | None = None, chunk: int | None = None,
               progress: Callable[[BenchResult], None] | None = None, second_round: bool = True,
-              resume: BenchResult | Sequence[BenchResult] | None = None) -> BenchResult:
+              resume: BenchResult | Sequence[BenchResult] | None = None, first_seed: int = 0) -> BenchResult:
     """Run the blind bench.
 
     Parameters
@@ -642,7 +647,7 @@ def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str
         Effects injected one at a time (default: the registry less :data:`NOT_INJECTED`;
         ``["none"]``: only the null case).
     seeds : int
-        Campaigns per effect (seeds 0 .. seeds-1).
+        Campaigns per effect (seeds ``first_seed`` .. ``first_seed + seeds - 1``).
     base : {"truth", "identify"}
         The base model given to the diagnosis (see module doc).
     pairs : bool or sequence of (str, str)
@@ -669,6 +674,10 @@ def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str
         The diagnosis's second round (``GapSettings.second_round``). It never changes the
         first verdict, the ranks' first place or the shrink figures, only adds
         ``also``: a bench of single effects may leave it off for half the time.
+    first_seed : int
+        The first seed. A campaign depends only on its case and seed, so a bench of
+        ``seeds=2, first_seed=1`` makes the same campaigns as seeds 1 and 2 of a bench of
+        ``seeds=3`` (a long bench can be split by seed over machines or days).
     resume : BenchResult or sequence of them, optional
         Earlier benches (e.g. their ``--json`` read back, cut short): their campaigns that
         this bench would make again (same effects, plan, seed and drawn magnitudes) and
@@ -683,9 +692,9 @@ def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str
     """
     tmp = out is None
     tasks = bench_tasks(effects, seeds, base=base, pairs=pairs, null=null, out=out, min_fraction=min_fraction,
-                        pair_seeds=pair_seeds, second_round=second_round)
+                        pair_seeds=pair_seeds, second_round=second_round, first_seed=first_seed)
     names = _names(effects)
-    settings = {"effects": names, "seeds": int(seeds), "base": base, "min_fraction": min_fraction,
+    settings = {"effects": names, "seeds": int(seeds), "first_seed": int(first_seed), "base": base, "min_fraction": min_fraction,
                 "second_round": bool(second_round),
                 "pairs": [list(t.injected) for t in tasks if len(t.injected) > 1], "plan": bench_plan(),
                 "plan_reach": {n: {"tag": t, **extra} for n, (t, extra) in PLAN_REACH.items()},

@@ -12,6 +12,7 @@ seeds, pairs) is in the README.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -142,6 +143,36 @@ def test_a_bench_cut_short_resumes_without_rerunning_its_campaigns(tmp_path):
     (tmp_path / "bad.json").write_text("[1, 2]")
     with pytest.raises(BenchError, match="bad.json"):
         read_bench(tmp_path / "bad.json")
+
+
+def test_a_bench_split_by_seed_makes_the_same_campaigns(tmp_path):
+    """``first_seed``: a campaign depends only on its case and seed (its draws come from
+    ``default_rng([seed, crc32(label)])``), so seeds 1..2 of a split bench are seeds 1..2
+    of the whole one, with the same drawn magnitudes and folders; the two halves joined
+    with ``resume`` are the whole bench, with nothing run again."""
+    names = ["sensor_lag", "static_extrapolation"]
+    whole = bench_tasks(names, 3, out=tmp_path / "a")
+    tail = bench_tasks(names, 2, out=tmp_path / "b", first_seed=1)
+    assert [t.key for t in tail] == [t.key for t in whole if t.seed >= 1]
+    assert [t.values for t in tail] == [t.values for t in whole if t.seed >= 1]
+    assert {t.seed for t in tail} == {1, 2} and len(tail) == 2 * len(whole) // 3
+    assert [Path(t.folder).name for t in tail] == [Path(t.folder).name for t in whole if t.seed >= 1]
+
+    ran: list[tuple] = []
+
+    def fake_map(fn, tasks):
+        tasks = list(tasks)
+        ran.extend(t.key for t in tasks)
+        return [BenchCase(t.injected, dict(t.values), t.seed, "none", plan=t.plan_tag, code="fake") for t in tasks]
+
+    head = run_bench(names, 1, out=tmp_path / "c", map=fake_map)
+    rest = run_bench(names, 2, out=tmp_path / "d", map=fake_map, first_seed=1)
+    assert rest.settings["first_seed"] == 1 and "seeds = 2 (1..2)" in rest.report().splitlines()[0]
+    ran.clear()
+    joined = run_bench(names, 3, out=tmp_path / "e", map=fake_map, resume=[head, rest])
+    assert ran == [] and [c.key for c in joined.cases] == [t.key for t in whole]
+    with pytest.raises(BenchError, match="first-seed"):
+        bench_tasks(names, 1, out=tmp_path / "f", first_seed=-1)
 
 
 def test_generator_applies_the_sensor_effects(tmp_path):
