@@ -663,7 +663,7 @@ def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str
     min_fraction : float
         Smallest drawn |magnitude| over the range's largest [-].
     pair_seeds : int, optional
-        Seeds of the pair campaigns (default ``seeds``).
+        Seeds of the pair campaigns, from ``first_seed`` as well (default ``seeds``).
     keep : bool, optional
         Keep the campaign folders (default: when ``out`` is given).
     chunk : int, optional
@@ -694,8 +694,8 @@ def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str
     tasks = bench_tasks(effects, seeds, base=base, pairs=pairs, null=null, out=out, min_fraction=min_fraction,
                         pair_seeds=pair_seeds, second_round=second_round, first_seed=first_seed)
     names = _names(effects)
-    settings = {"effects": names, "seeds": int(seeds), "first_seed": int(first_seed), "base": base, "min_fraction": min_fraction,
-                "second_round": bool(second_round),
+    settings = {"effects": names, "seeds": int(seeds), "first_seed": int(first_seed), "base": base,
+                "min_fraction": min_fraction, "second_round": bool(second_round),
                 "pairs": [list(t.injected) for t in tasks if len(t.injected) > 1], "plan": bench_plan(),
                 "plan_reach": {n: {"tag": t, **extra} for n, (t, extra) in PLAN_REACH.items()},
                 "code": code_digest()}
