@@ -83,6 +83,9 @@ EXPECTED: dict[str, tuple[frozenset[str], frozenset[str] | None]] = {
     "accel_scale": (frozenset({"gamma_dd"}), None),
 }
 
+#: Significant findings a bench case keeps (``BenchCase.findings``).
+KEEP_FINDINGS = 8
+
 #: Effects that act only where a run goes, and what the bench changes in their campaigns'
 #: spec so that the data go there: (tag, {section: fields}) over the ``plan`` and
 #: ``aero`` sections of :class:`~ftbsysid.datasets.CampaignSpec`. The null case is run on
@@ -238,6 +241,10 @@ class BenchCase:
     code : str
         Digest of the package's source that diagnosed the campaign (:func:`code_digest`;
         empty if not recorded): a resumed bench says which campaigns which code ran.
+    findings : tuple of dict
+        The first significant findings, leading first (``channel``, ``key``, ``ratio``,
+        ``share``, ``n``; at most :data:`KEEP_FINDINGS`): enough to judge another way of
+        choosing the leading one without diagnosing again (empty if not recorded).
     """
 
     injected: tuple[str, ...]
@@ -262,6 +269,7 @@ class BenchCase:
     error: str | None = None
     plan: str = ""
     code: str = ""
+    findings: tuple[Mapping[str, Any], ...] = ()
 
     @property
     def label(self) -> str:
@@ -280,6 +288,7 @@ class BenchCase:
             "shrink_in_region": dict(self.shrink_in_region), "rms_before": dict(self.rms_before),
             "rms_after": dict(self.rms_after), "fitted": dict(self.fitted), "seconds": self.seconds,
             "error": self.error, "plan": self.plan, "code": self.code,
+            "findings": [dict(f) for f in self.findings],
         })
 
     @property
@@ -394,6 +403,7 @@ class BenchResult:
             kw["injected"] = tuple(kw.get("injected", ()))
             kw["ties"] = tuple(kw.get("ties", ()))
             kw["untestable"] = tuple(kw.get("untestable", ()))
+            kw["findings"] = tuple(kw.get("findings", ()))
             cases.append(BenchCase(**kw))
         return cls(tuple(cases), dict(d.get("settings", {})), dict(d.get("not_injected", {})))
 
@@ -563,6 +573,8 @@ def run_case(task: CaseTask) -> BenchCase:
         rms_after=dict(first.rms_after) if first else dict(res.shrink.get("rms_after", {})),
         fitted={e: dict(by_name[e].parameters) for e in task.injected if e in by_name},
         seconds=time.perf_counter() - t0, plan=task.plan_tag, code=code_digest(),
+        findings=tuple({"channel": f.channel, "key": f.key, "ratio": f.ratio, "share": f.share, "n": f.n}
+                       for f in [f for f in res.findings if f.significant][:KEEP_FINDINGS]),
     )
 
 

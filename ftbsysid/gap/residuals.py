@@ -11,6 +11,17 @@ a band, a bin of a state) is a finding when its mean square is clearly above one
   one-sided normal p-value below ``alpha`` divided by the number of regions tested
   (Bonferroni).
 
+The findings are ranked by excess, ``(ms - 1) * share`` (a region's excess density times
+its share of the channel's excess: large regions that hold most of the gap come first).
+The *leading* finding, the one the diagnosis reports as where the gap lies, is chosen by
+intensity instead: the significant region with the highest ``rms / noise`` among those
+that hold at least ``lead_share`` of their channel's excess. Regions of different
+variables overlap (the samples "while phi decreases" of a run released at 45 deg of roll
+are mostly those at |phi| > 30 deg), and the excess ranking then picks between two
+descriptions of the same samples by their size; the most intense region is the one that
+names the variable the gap depends on (the tubing moment acts at |phi| > 40 deg, and
+there the residual is densest).
+
 Per channel the summary also carries the whiteness test (Ljung-Box over 20 lags, with the
 95 % bound of the autocorrelation +-1.96/sqrt(n)) and the cross-correlation of the
 residual with the attitude, with the same bound.
@@ -131,8 +142,10 @@ def _sig(ms: float, n_eff: float) -> tuple[float, float]:
 
 
 def localise(data: GapData, residuals: Mapping[str, np.ndarray], *, min_ratio: float = 1.5,
-             alpha: float = 1e-3, min_samples: int = 30) -> tuple[list[Finding], dict[str, Any]]:
-    """Findings (ranked, significant first, by excess) and a per-channel summary.
+             alpha: float = 1e-3, min_samples: int = 30,
+             lead_share: float = 0.25) -> tuple[list[Finding], dict[str, Any]]:
+    """Findings (the leading one first, then significant first, by excess; see the
+    module doc) and a per-channel summary.
 
     Parameters
     ----------
@@ -143,6 +156,11 @@ def localise(data: GapData, residuals: Mapping[str, np.ndarray], *, min_ratio: f
         rms/noise above which a region counts as a gap [-].
     alpha : float
         Family-wise significance level (Bonferroni over the regions).
+    min_samples : int
+        Fewest samples of a time or state region that is tested.
+    lead_share : float
+        Least share of its channel's excess above noise a time or state region must hold
+        to lead [-]; without one, the first by excess leads.
     """
     infl_free = [1.0] * len(FREE_CHANNELS)
     if data.free_noise:
@@ -202,6 +220,11 @@ def localise(data: GapData, residuals: Mapping[str, np.ndarray], *, min_ratio: f
         worst = tuple(k for k, _ in sorted(per_run.items(), key=lambda kv: -kv[1]))
         found.append(Finding(ch, kind, label, key, ratio, int(n), z, p, share, worst, sig))
     found.sort(key=lambda f: (not f.significant, -(f.ratio ** 2 - 1) * (f.share if f.share == f.share else 0.5)))
+    leaders = [f for f in found if f.significant and f.kind != "frequency" and f.share >= lead_share]
+    if leaders:
+        lead = max(leaders, key=lambda f: f.ratio)
+        found.remove(lead)
+        found.insert(0, lead)
 
     summary: dict[str, Any] = {}
     for group, runs, chans in (("free", data.free, FREE_CHANNELS), ("step", data.step, STEP_CHANNELS)):

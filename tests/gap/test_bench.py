@@ -49,6 +49,7 @@ def test_null_case_claims_no_effect(tmp_path):
     assert case["injected"] == [] and case["error"] is None
     assert case["diagnosed"] == "none", case
     assert case["top_channel"] is None  # no region above the noise
+    assert case["findings"] == []  # nor any significant finding kept
     assert doc["summary"]["null_none"] == 1 and doc["summary"]["passed"]
     assert r.exit_code == 0
 
@@ -71,20 +72,23 @@ def test_draws_are_within_the_ranges_and_reproducible(tmp_path):
 
 def test_a_saved_bench_reads_back_with_the_second_effect(tmp_path):
     """``--json`` of a bench is read back by ``BenchResult.from_dict`` (the README's table
-    is printed that way); the second round's effect is kept, and an older document
-    without it reads as None."""
+    is printed that way); the second round's effect and the kept findings are kept, and an
+    older document without them reads as None and none."""
     from ftbsysid.gap.bench import BenchCase, BenchResult
 
     c = BenchCase(("coulomb_friction_roll", "blowing_dead_time"), {"coulomb_roll": 2e-3, "T_d": 0.01}, 0,
                   "coulomb_friction_roll", also="blowing_dead_time",
-                  ranks={"coulomb_friction_roll": 1, "blowing_dead_time": 2})
+                  ranks={"coulomb_friction_roll": 1, "blowing_dead_time": 2},
+                  findings=({"channel": "phi", "key": "state:blowing:off", "ratio": 3.2, "share": 0.9, "n": 900},))
     res = BenchResult((c,), {"base": "truth", "seeds": 1, "effects": []})
     back = BenchResult.from_dict(json.loads(json.dumps(res.to_dict())))
     assert back.cases[0].also == "blowing_dead_time" and back.summary()["pairs_both_top"] == 1
+    assert back.cases[0].findings == c.findings
     assert "also blowing_dead_time" in back.report()
     old = res.to_dict()
-    del old["cases"][0]["also"]
+    del old["cases"][0]["also"], old["cases"][0]["findings"]
     assert BenchResult.from_dict(old).cases[0].also is None
+    assert BenchResult.from_dict(old).cases[0].findings == ()
 
 
 def test_bad_options_are_one_line_errors(tmp_path):

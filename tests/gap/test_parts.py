@@ -225,3 +225,34 @@ def test_gap_closed_leaves_what_the_floor_error_allows():
     assert _closed(pooled, split(before), split(after)) == 1.0
     apart = types.SimpleNamespace(free=runs, step=[], floor_error=errs(["f:0:0", "f:1:0"]))
     assert _closed(apart, split(before), split(after)) == pytest.approx(0.88, abs=1e-3)
+
+
+def test_the_leading_finding_is_the_most_intense_of_overlapping_regions(null_data):
+    """Two descriptions of much the same samples, as in a run released at 45 deg of roll
+    (tubing seed 2 of the bench): the gap is densest at |phi| >= 15 deg (7 x the noise)
+    and weaker at smaller |phi| while phi decreases (5 x). The region "while phi
+    decreases" then holds more of the excess than the |phi| bin and the excess ranking,
+    ``(ms - 1) * share``, puts it first; the leading finding must be the |phi| bin, where
+    the residual is densest and which names the variable the gap depends on."""
+    data, _ = null_data
+    rng = np.random.default_rng(1)
+    nf = len(FREE_CHANNELS)
+    res = {d.run_id: rng.standard_normal((d.t.size, nf)) for d in data.free}
+    res.update({s.run_id: rng.standard_normal((s.win.size, 2)) for s in data.step})
+    for d in data.free:
+        phi, phid = np.abs(d.eq["phi"]), d.eq["phi_d"]
+        res[d.run_id][(phi >= math.radians(15)), 0] *= 7.0
+        res[d.run_id][(phi < math.radians(15)) & (phid < 0), 0] *= 5.0
+    found, _ = localise(data, res)
+    sig = [f for f in found if f.significant]
+    by_key = {f.key: f for f in sig if f.channel == "phi"}
+    dec, band = by_key["state:phi_d:-"], by_key["state:phi_abs:15-30"]
+    # the construction: by excess the decreasing half would lead ...
+    assert (dec.ratio ** 2 - 1) * dec.share > (band.ratio ** 2 - 1) * band.share
+    # ... by intensity the |phi| bin does, and it holds a material share
+    assert found[0] is band, found[0]
+    assert band.share >= 0.25 and 6.0 < band.ratio < 8.0
+    # the rest keep the excess order
+    rest = [f for f in found[1:] if f.significant]
+    keys = [(f.ratio ** 2 - 1) * (f.share if f.share == f.share else 0.5) for f in rest]
+    assert keys == sorted(keys, reverse=True)
