@@ -551,7 +551,8 @@ def run_case(task: CaseTask) -> BenchCase:
         return BenchCase(task.injected, dict(task.values), task.seed, "error", seconds=time.perf_counter() - t0,
                          error=f"{type(e).__name__}: {e}", plan=task.plan_tag)
     by_name = {c.name: c for c in res.candidates}
-    top = next((f for f in res.findings if f.significant), None)
+    sig = [f for f in res.findings if f.significant]
+    top = sig[0] if sig else None
     if top is None and res.verdict.get("region"):
         # named on the winner's own evidence: localised where its held-out residual shrinks
         key = res.verdict["region"]["key"]
@@ -574,7 +575,7 @@ def run_case(task: CaseTask) -> BenchCase:
         fitted={e: dict(by_name[e].parameters) for e in task.injected if e in by_name},
         seconds=time.perf_counter() - t0, plan=task.plan_tag, code=code_digest(),
         findings=tuple({"channel": f.channel, "key": f.key, "ratio": f.ratio, "share": f.share, "n": f.n}
-                       for f in [f for f in res.findings if f.significant][:KEEP_FINDINGS]),
+                       for f in sig[:KEEP_FINDINGS]),
     )
 
 
