@@ -229,10 +229,10 @@ def bench_scaling(unit: float, tmp: Path, full: bool) -> None:
     rows = []
     for name, runs in cases.items():
         data = ff.prepare_free_runs(runs)
-        prob = ff._Problem(data, tables, theta, vary, ("phi", "gamma"), (), 0, NO_EFFECTS_ARRAY)
+        prob = ff.OutputErrorProblem(data, tables, theta, vary, ("phi", "gamma"), (), 0, NO_EFFECTS_ARRAY)
         x = np.concatenate([theta[vary], np.concatenate([d.x0 for d in data])])
-        scale = np.concatenate([[max(abs(theta[i]), ff._SCALE[PACKED_NAMES[i]]) for i in vary],
-                                np.tile(ff._NUISANCE_SCALE, len(data))])
+        scale = np.concatenate([[max(abs(theta[i]), ff.PARAM_SCALE[PACKED_NAMES[i]]) for i in vary],
+                                np.tile(ff.NUISANCE_SCALE, len(data))])
         steps = np.concatenate([1e-4 * scale[: len(vary)], np.tile([1e-5, 1e-5, 1e-4, 1e-4], len(data))])
 
         def iteration():

@@ -25,7 +25,7 @@ from ftbsysid.model import (
     simulate,
     simulate_raw,
 )
-from ftbsysid.model import _kernel
+from ftbsysid.model import kernel
 from ftbsysid.model.effects import NO_EFFECTS_ARRAY
 
 
@@ -54,7 +54,7 @@ def main(repeats: int = 50) -> None:
 
     def f(tt: float, x: np.ndarray) -> np.ndarray:
         c = float(np.interp(tt, t, cmu))
-        _kernel.rhs_free(theta, pk.phi, pk.gamma, pk.cmu, pk.coef, pk.k0, NO_EFFECTS_ARRAY,
+        kernel.rhs_free(theta, pk.phi, pk.gamma, pk.cmu, pk.coef, pk.k0, NO_EFFECTS_ARRAY,
                          np.concatenate([x, [0.0, 0.0]]), c, dx)
         return dx[:8].copy()
 

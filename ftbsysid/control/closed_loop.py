@@ -10,8 +10,8 @@ used.
 
 Why a separate stepper: the model's simulator takes the whole input history up front; here
 the input is computed from the state while integrating. :func:`_closed_loop_into` is the
-RK4 loop of ``ftbsysid.model._kernel.simulate_into`` with the controller inside, calling
-the same compiled right-hand side (``_kernel.rhs``), delay histories (``_history_at``) and
+RK4 loop of ``ftbsysid.model.kernel.simulate_into`` with the controller inside, calling
+the same compiled right-hand side (``kernel.rhs``), delay histories (``history_at``) and
 stop logic, so the physics is not forked. Between two controller samples the model is
 integrated with ``n_sub`` RK4 steps at the held command (a blowing dead time ``T_d`` of
 the effects is applied to the held sequence).
@@ -28,7 +28,7 @@ from numba import njit
 from scipy.linalg import expm
 
 from ftbsysid._util import jsonable
-from ftbsysid.model import _kernel as _k
+from ftbsysid.model import kernel as _k
 from ftbsysid.model.effects import NO_EFFECTS_ARRAY, Effects
 from ftbsysid.model.params import LinearBlowing, ModelParams, pack_params
 from ftbsysid.model.simulate import Trajectory, initial_state
@@ -135,8 +135,8 @@ def _closed_loop_into(th, pax, gax, cax, coef, k0, eff, t0, h, n_sub, x0, KH, KD
         else:
             c1 = hist[kc]
         if use_delay:
-            g_del = _k._history_at(out, 1, g0, t0, h, tn - tau_c, n - 1)
-            gdd_del = _k._history_at(out, 5, 0.0, t0, h, tn - tau_c, n - 1)
+            g_del = _k.history_at(out, 1, g0, t0, h, tn - tau_c, n - 1)
+            gdd_del = _k.history_at(out, 5, 0.0, t0, h, tn - tau_c, n - 1)
         _k.rhs(th, pax, gax, cax, coef, k0, eff, x, c1, m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                g_del, gdd_del, use_delay, k1, aux)
         for i in range(4):
@@ -154,8 +154,8 @@ def _closed_loop_into(th, pax, gax, cax, coef, k0, eff, t0, h, n_sub, x0, KH, KD
             cm = c1
             c4 = c1
         if use_delay:
-            g_del = _k._history_at(out, 1, g0, t0, h, tn + hh - tau_c, n)
-            gdd_del = _k._history_at(out, 5, 0.0, t0, h, tn + hh - tau_c, n)
+            g_del = _k.history_at(out, 1, g0, t0, h, tn + hh - tau_c, n)
+            gdd_del = _k.history_at(out, 5, 0.0, t0, h, tn + hh - tau_c, n)
         for i in range(_k.N_STATE):
             xs[i] = x[i] + hh * k1[i]
         _k.rhs(th, pax, gax, cax, coef, k0, eff, xs, cm, m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
@@ -165,8 +165,8 @@ def _closed_loop_into(th, pax, gax, cax, coef, k0, eff, t0, h, n_sub, x0, KH, KD
         _k.rhs(th, pax, gax, cax, coef, k0, eff, xs, cm, m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                g_del, gdd_del, use_delay, k3, aux)
         if use_delay:
-            g_del = _k._history_at(out, 1, g0, t0, h, tn + h - tau_c, n)
-            gdd_del = _k._history_at(out, 5, 0.0, t0, h, tn + h - tau_c, n)
+            g_del = _k.history_at(out, 1, g0, t0, h, tn + h - tau_c, n)
+            gdd_del = _k.history_at(out, 5, 0.0, t0, h, tn + h - tau_c, n)
         for i in range(_k.N_STATE):
             xs[i] = x[i] + h * k3[i]
         _k.rhs(th, pax, gax, cax, coef, k0, eff, xs, c4, m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,

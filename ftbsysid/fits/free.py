@@ -10,7 +10,7 @@ results in the returned :class:`FreeFitResult` and on the estimator as ``result_
 
 Numerics. Every residual evaluation is one compiled call simulating all runs. Without
 dynamic effects (the normal case) the model is RK4 with steps of up to ``_KMAX`` sample
-intervals where the input is constant (``_Problem.step_intervals``; outputs in between by
+intervals where the input is constant (``OutputErrorProblem.step_intervals``; outputs in between by
 cubic Hermite interpolation, a model error below 1e-4 of the noise) and the Jacobian of
 the global parameters and of every run's initial conditions comes from the forward
 sensitivities integrated in the same compiled pass
@@ -54,7 +54,7 @@ from ftbsysid.fits.result import (
     correlation_warnings,
 )
 from ftbsysid.fits.step import first_order_lag
-from ftbsysid.model import ModelParams, StaticTables, _kernel
+from ftbsysid.model import ModelParams, StaticTables, kernel
 from ftbsysid.model.params import FREE_FIT_NAMES, PACKED_NAMES, UNITS
 from ftbsysid.model.simulate import (
     sensitivities_supported,
@@ -68,7 +68,7 @@ from ftbsysid.uncertainty.colored import correlation, cramer_rao
 #: Output channels a free fit can use, and their column in the simulator output.
 OUTPUT_COLUMNS = {"phi": 0, "gamma": 1, "gamma_dd": 5, "M_phi": 10, "M_gamma": 11}
 _NX = 4  # nuisance parameters per run: phi0, gamma0, phi_d0, gamma_d0
-_NUISANCE_SCALE = (0.01, 0.01, 0.05, 0.05)
+NUISANCE_SCALE = (0.01, 0.01, 0.05, 0.05)
 _EQ_COLUMNS = ("phi", "gamma", "phi_d", "gamma_d", "phi_dd", "gamma_dd", "M_phi", "M_gamma")
 #: Outputs logged by the suspension computer, whose clock is aligned to the acquisition
 #: clock through the sync line only to a fraction of a sample: a per-run time offset of
@@ -282,7 +282,7 @@ def _mode_arrays(m: Any) -> tuple[np.ndarray, np.ndarray]:
 
 
 #: Longest RK4 step of the free fit's model in sample intervals (without dynamic
-#: effects; ``_Problem.step_intervals``). Inside a step the outputs are the cubic
+#: effects; ``OutputErrorProblem.step_intervals``). Inside a step the outputs are the cubic
 #: Hermite interpolant of the step's end states and slopes; where the input changes
 #: or a stop is crossed the step is one interval, as in ``simulate``. Measured against
 #: RK4 at a quarter of the sample interval on the benchmark campaign (1 kHz,
@@ -292,7 +292,7 @@ def _mode_arrays(m: Any) -> tuple[np.ndarray, np.ndarray]:
 _KMAX = 8
 
 
-class _Problem:
+class OutputErrorProblem:
     """Residuals and sensitivities of the output-error problem over all runs."""
 
     def __init__(self, data: list[FreeRunData], tables: StaticTables, theta: np.ndarray,
@@ -398,7 +398,7 @@ class _Problem:
         m = self.modes[k].packed()
         x0 = x0s.copy()
         for r in range(self.n_runs):
-            a0, b0, fa, fb = _kernel.eval_table(m.phi, m.gamma, m.cmu, m.coef, m.k0, float(ic[r, 0]),
+            a0, b0, fa, fb = kernel.eval_table(m.phi, m.gamma, m.cmu, m.coef, m.k0, float(ic[r, 0]),
                                                 float(ic[r, 1]), self.data[r].cmu0)
             x0[r, 4:8] += dz * np.array([a0, b0, fa, fb])
         return PackedTables(pk.phi, pk.gamma, pk.cmu, pk.coef + dz * self.mode_coef[k], pk.k0), x0
@@ -411,13 +411,13 @@ class _Problem:
         # M_AS and F of the table in one compiled call (the values tables.M_AS and
         # tables.F give: the same interpolant)
         pk = self.pk
-        m1, m2, f1, f2 = _kernel.eval_table(pk.phi, pk.gamma, pk.cmu, pk.coef, pk.k0, float(phi0), float(gam0),
+        m1, m2, f1, f2 = kernel.eval_table(pk.phi, pk.gamma, pk.cmu, pk.coef, pk.k0, float(phi0), float(gam0),
                                             float(c0))
         for k, zk in enumerate(z):
             if zk:
                 # a mode moves the total moment: its cmu = 0 part feeds lambda, the rest zeta
                 mk = self.modes[k].packed()
-                a0, b0, fa, fb = _kernel.eval_table(mk.phi, mk.gamma, mk.cmu, mk.coef, mk.k0, float(phi0),
+                a0, b0, fa, fb = kernel.eval_table(mk.phi, mk.gamma, mk.cmu, mk.coef, mk.k0, float(phi0),
                                                     float(gam0), float(c0))
                 m1, m2 = m1 + zk * a0, m2 + zk * b0
                 f1, f2 = f1 + zk * fa, f2 + zk * fb
@@ -431,7 +431,7 @@ class _Problem:
     def simulate(self, thetas: np.ndarray, pk: PackedTables, x0s: np.ndarray) -> np.ndarray:
         """(m, N_total, no) outputs for m parameter vectors."""
         m = thetas.shape[0]
-        out = np.empty((m, self.t_cat.size, _kernel.N_OUT))
+        out = np.empty((m, self.t_cat.size, kernel.N_OUT))
         stops = np.empty((m, self.n_runs), np.int64)
         simulate_many_raw(np.ascontiguousarray(thetas), pk, self.t_cat, self.c_cat, self.offsets,
                           np.ascontiguousarray(x0s), self.eff, out, stops)
@@ -440,7 +440,7 @@ class _Problem:
 
     def simulate_run(self, r: int, theta: np.ndarray, pk: PackedTables, x0: np.ndarray) -> np.ndarray:
         a, b = self.offsets[r], self.offsets[r + 1]
-        out = np.empty((b - a, _kernel.N_OUT))
+        out = np.empty((b - a, kernel.N_OUT))
         simulate_raw(theta, pk, self.t_cat[a:b], self.c_cat[a:b], np.ascontiguousarray(x0), self.eff, out)
         self.nfev += 1
         return out[:, self.cols]
@@ -459,7 +459,7 @@ class _Problem:
         ``_KMAX``."""
         if self.kmax <= 1 or not self.analytic():
             return 1
-        K = _kernel
+        K = kernel
         # |tau|: the unbounded Levenberg-Marquardt may try a negative lag (a growing mode
         # of the same rate)
         tau = min(abs(th[K.P_TAU_PHI]), abs(th[K.P_TAU_GAMMA]), abs(th[K.P_TAU_L]), abs(th[K.P_TAU_N]))
@@ -477,7 +477,7 @@ class _Problem:
         derivatives (N_total, no, n_g + 4) by the globals and each run's own initial
         conditions (:func:`ftbsysid.model.simulate.simulate_sens_raw`)."""
         n = self.t_cat.size
-        out = np.empty((n, _kernel.N_OUT))
+        out = np.empty((n, kernel.N_OUT))
         vary = self._vary if sens else self._vary[:0]
         sout = np.empty((n, self.no, vary.size + (_NX if sens else 0)))
         stops = np.empty(self.n_runs, np.int64)
@@ -628,7 +628,7 @@ class _Problem:
 # the estimator
 # ---------------------------------------------------------------------------------------
 #: Typical magnitudes: finite-difference steps and the optimiser's scaling.
-_SCALE = {"C_pd": 1e-3, "C_gd": 1e-3, "D_pd": 1e-3, "D_gd": 1e-3, "C_pdd": 1e-5, "D_gdd": 1e-4,
+PARAM_SCALE = {"C_pd": 1e-3, "C_gd": 1e-3, "D_pd": 1e-3, "D_gd": 1e-3, "C_pdd": 1e-5, "D_gdd": 1e-4,
           "tau_phi": 0.01, "tau_gamma": 0.01, "tau_l": 0.01, "tau_n": 0.01, "C_F": 1e-3, "D_F": 1e-3,
           "I_Mx": 1e-4, "I_My": 1e-3, "I_Mz": 1e-3, "I_Mxz": 1e-4, "I_A": 1e-3, "k_G": 0.1, "k_T": 0.1}
 
@@ -852,15 +852,15 @@ class FreeFit:
         n_def = len(modes) if n_lead is None else n_lead
         n_z = (n_def if self.n_refine is None else min(self.n_refine, len(modes))) if self.refine_static else 0
         eff = _effects_array(self.effects)
-        prob = _Problem(data, tables, theta, vary, self.outputs, modes, n_z, eff, self.clock_offsets)
+        prob = OutputErrorProblem(data, tables, theta, vary, self.outputs, modes, n_z, eff, self.clock_offsets)
         n_s = prob.n_s
 
         lo = [P[n].min for n in names] + [-np.inf] * (_NX * len(data)) + [-np.inf] * (n_z + n_s)
         hi = [P[n].max for n in names] + [np.inf] * (_NX * len(data)) + [np.inf] * (n_z + n_s)
         x0 = np.concatenate([[P[n].value for n in names], np.concatenate([d.x0 for d in data]),
                              np.zeros(n_z + n_s)])
-        scale = np.concatenate([[max(abs(P[n].value), _SCALE.get(n, 1e-3)) for n in names],
-                                np.tile(_NUISANCE_SCALE, len(data)), np.ones(n_z), np.full(n_s, 1e-4)])
+        scale = np.concatenate([[max(abs(P[n].value), PARAM_SCALE.get(n, 1e-3)) for n in names],
+                                np.tile(NUISANCE_SCALE, len(data)), np.ones(n_z), np.full(n_s, 1e-4)])
         steps = np.concatenate([1e-4 * scale[: len(names)], np.tile([1e-5, 1e-5, 1e-4, 1e-4], len(data)),
                                 np.full(n_z, 1e-2), np.full(n_s, 1e-6)])
         x0 = np.clip(x0, np.asarray(lo, float) + 1e-12 * scale, np.asarray(hi, float) - 1e-12 * scale)
@@ -868,7 +868,7 @@ class FreeFit:
         # each run first (where the model cannot yet run away), then the whole of it; with
         # several starts, keep the lowest minimum and remember the others.
         nfev = 0
-        heads = {frac: prob if frac >= 1.0 else _Problem([d.head(frac) for d in data], tables, theta, vary,
+        heads = {frac: prob if frac >= 1.0 else OutputErrorProblem([d.head(frac) for d in data], tables, theta, vary,
                                                          self.outputs, modes, n_z, eff, self.clock_offsets)
                  for frac in self.horizons}
         found = []
@@ -890,7 +890,7 @@ class FreeFit:
                 # each direction scaled by its rough posterior sigma (1 / its singular
                 # value): the informed ones are pinned thousands of times below their prior
                 z_scale = 1.0 / np.maximum(1.0, np.asarray(lis_info["singular_values"][:n_z], float))
-                prob = _Problem(data, tables, theta, vary, self.outputs, modes, n_z, eff, self.clock_offsets)
+                prob = OutputErrorProblem(data, tables, theta, vary, self.outputs, modes, n_z, eff, self.clock_offsets)
                 k_g = len(names) + _NX * len(data)
                 lo = lo[:k_g] + [-np.inf] * (n_z + n_s)
                 hi = hi[:k_g] + [np.inf] * (n_z + n_s)
@@ -1094,7 +1094,7 @@ class FreeFit:
             xr[: len(names)] += 0.5 * scale[: len(names)] * rng.standard_normal(len(names))
             yield np.clip(xr, np.asarray(lo, float) + 1e-12 * scale, np.asarray(hi, float) - 1e-12 * scale)
 
-    def _bootstrap(self, prob: _Problem, x: np.ndarray, lo, hi, scale, steps, n_g: int):
+    def _bootstrap(self, prob: OutputErrorProblem, x: np.ndarray, lo, hi, scale, steps, n_g: int):
         """Refit on runs drawn with replacement; returns the std of the global parameters.
 
         The resamples are drawn here, in order, and the refits (independent, each
@@ -1114,7 +1114,7 @@ class FreeFit:
             nuis_lo = [-np.inf] * (_NX * n)
             lo_b = list(lo[:n_g]) + nuis_lo + list(lo[n_g + _NX * n:])
             hi_b = list(hi[:n_g]) + [np.inf] * (_NX * n) + list(hi[n_g + _NX * n:])
-            sc = np.concatenate([scale[:n_g], np.tile(_NUISANCE_SCALE, n), scale[n_g + _NX * n:]])
+            sc = np.concatenate([scale[:n_g], np.tile(NUISANCE_SCALE, n), scale[n_g + _NX * n:]])
             st = np.concatenate([steps[:n_g], np.tile([1e-5, 1e-5, 1e-4, 1e-4], n), steps[n_g + _NX * n:]])
             tasks.append((idx, xb, lo_b, hi_b, sc, st))
         # what every refit shares is one object, so a parallel map sends it to each
@@ -1135,7 +1135,7 @@ def _bootstrap_refit(shared: tuple, task: tuple) -> tuple[np.ndarray | None, boo
 
     runs, tables, theta0, vary, outputs, modes, n_z, eff, n_g, clock = shared
     idx, xb, lo_b, hi_b, sc, st = task
-    bp = _Problem([runs[i] for i in idx], tables, theta0, vary, outputs, modes, n_z, eff, clock)
+    bp = OutputErrorProblem([runs[i] for i in idx], tables, theta0, vary, outputs, modes, n_z, eff, clock)
     try:
         s = least_squares(bp.residual, xb, jac=lambda v: bp.jac(v, st), bounds=(lo_b, hi_b), x_scale=sc,
                           method="trf", max_nfev=30, ftol=1e-8, xtol=1e-8)
@@ -1164,7 +1164,7 @@ LIS_MAX_REFINED = 80
 LIS_FTOL = 1e-9
 
 
-def _informed_rotation(prob: "_Problem", x: np.ndarray, modes: Sequence[Any]):
+def _informed_rotation(prob: "OutputErrorProblem", x: np.ndarray, modes: Sequence[Any]):
     """Rotate the table modes onto the directions the free runs inform.
 
     The modes' coefficients have the prior N(0, I), which any orthogonal rotation keeps.
@@ -1223,7 +1223,7 @@ def _relevant_modes(modes: Sequence[Any], data: Sequence[FreeRunData]) -> tuple[
     return tuple(sorted(out, key=lambda m: -float(getattr(m, "variance", 0.0))))
 
 
-def _solve(prob: _Problem, x0: np.ndarray, steps: np.ndarray, lo, hi, scale: np.ndarray, max_nfev: int,
+def _solve(prob: OutputErrorProblem, x0: np.ndarray, steps: np.ndarray, lo, hi, scale: np.ndarray, max_nfev: int,
            ftol: float = 1e-12):
     """Levenberg-Marquardt (MINPACK), which follows the narrow valleys of these fits far
     better than the trust-region reflective method; the bounds (positive lags, positive

@@ -120,12 +120,50 @@ class FitInfo:
     warnings: tuple[str, ...] = ()
     n_data: int | None = None
     n_runs: int | None = None
+    chisqr: float | None = None
+    nvarys: int | None = None
+
+    # lmfit's statistics, from the weighted residual's sum of squares: the residual is
+    # scaled by the noise floor, so chisqr/nfree near 1 means "fits to the noise".
+    @property
+    def nfree(self) -> int | None:
+        """Degrees of freedom left: ``n_data - nvarys``."""
+        if self.n_data is None or self.nvarys is None:
+            return None
+        return int(self.n_data) - int(self.nvarys)
+
+    @property
+    def redchi(self) -> float | None:
+        """Reduced chi-square ``chisqr / nfree``."""
+        if self.chisqr is None or not self.nfree or self.nfree <= 0:
+            return None
+        return float(self.chisqr) / self.nfree
+
+    def _loglik_term(self) -> float | None:
+        n = self.n_data
+        if self.chisqr is None or not n or self.chisqr <= 0:
+            return None
+        return n * math.log(float(self.chisqr) / n)
+
+    @property
+    def aic(self) -> float | None:
+        """Akaike information criterion, lmfit's form ``n ln(chisqr/n) + 2 nvarys``."""
+        t = self._loglik_term()
+        return None if t is None or self.nvarys is None else t + 2.0 * self.nvarys
+
+    @property
+    def bic(self) -> float | None:
+        """Bayesian information criterion, lmfit's form ``n ln(chisqr/n) + ln(n) nvarys``."""
+        t = self._loglik_term()
+        return None if t is None or self.nvarys is None else t + math.log(self.n_data) * self.nvarys
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "cost": _f(self.cost), "rms": {k: _f(v) for k, v in self.rms.items()},
             "iterations": self.iterations, "converged": bool(self.converged), "status": self.status,
             "warnings": list(self.warnings), "n_data": self.n_data, "n_runs": self.n_runs,
+            "chisqr": _f(self.chisqr), "nvarys": self.nvarys, "nfree": self.nfree,
+            "redchi": _f(self.redchi), "aic": _f(self.aic), "bic": _f(self.bic),
         }
 
 
@@ -165,6 +203,81 @@ class Provenance:
             "inputs": [{"path": p, "sha256": h} for p, h in self.inputs], "seed": self.seed,
             "created_utc": self.created_utc,
         }
+
+
+class ResultView:
+    """The one surface every estimator's result shows (lmfit's names).
+
+    A result class holds its :class:`FitResult` document as ``result`` and inherits the
+    rest: ``parameters``, ``stderr`` (name -> sigma), ``correlation`` (names, matrix),
+    ``warnings``, ``chisqr``, ``redchi``, ``aic``, ``bic``, ``nfree``, ``nvarys``,
+    ``value(name)``, ``to_dict()``, ``to_json()``, ``report()`` and ``_repr_html_()``.
+    Subclasses override ``report``/``_repr_html_`` only to add their own tables, built
+    from one row builder each.
+    """
+
+    @property
+    def document(self) -> "FitResult":
+        """The :class:`FitResult` behind this result."""
+        return self.result  # type: ignore[attr-defined,no-any-return]
+
+    @property
+    def parameters(self) -> Mapping[str, Estimate]:
+        return self.document.parameters
+
+    @property
+    def stderr(self) -> dict[str, float | None]:
+        """One-sigma uncertainty per parameter [unit]; None where none was computed."""
+        return {k: e.stderr for k, e in self.document.parameters.items()}
+
+    @property
+    def correlation(self) -> tuple[tuple[str, ...], np.ndarray | None]:
+        """(names, matrix) of the estimated parameters' correlation."""
+        d = self.document
+        return d.correlation_names, d.correlation
+
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        return self.document.fit.warnings
+
+    @property
+    def chisqr(self) -> float | None:
+        return self.document.fit.chisqr
+
+    @property
+    def redchi(self) -> float | None:
+        return self.document.fit.redchi
+
+    @property
+    def aic(self) -> float | None:
+        return self.document.fit.aic
+
+    @property
+    def bic(self) -> float | None:
+        return self.document.fit.bic
+
+    @property
+    def nfree(self) -> int | None:
+        return self.document.fit.nfree
+
+    @property
+    def nvarys(self) -> int | None:
+        return self.document.fit.nvarys
+
+    def value(self, name: str) -> float:
+        return self.document.parameters[name].value
+
+    def to_dict(self) -> dict[str, Any]:
+        return self.document.to_dict()
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, ensure_ascii=False, allow_nan=False)
+
+    def report(self) -> str:
+        return self.document.report()
+
+    def _repr_html_(self) -> str:
+        return self.document._repr_html_()
 
 
 @dataclass(frozen=True)
@@ -273,6 +386,7 @@ class FitResult:
                 cost=fit.get("cost"), rms=fit.get("rms") or {}, iterations=fit.get("iterations"),
                 converged=bool(fit.get("converged", True)), status=str(fit.get("status", "ok")),
                 warnings=tuple(fit.get("warnings") or ()), n_data=fit.get("n_data"), n_runs=fit.get("n_runs"),
+                chisqr=fit.get("chisqr"), nvarys=fit.get("nvarys"),
             ),
             divergence=d.get("divergence"),
             extra=d.get("extra") or {},

@@ -25,7 +25,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ftbsysid.fits.free import _NUISANCE_SCALE, _SCALE, _Problem, default_parameters
+from ftbsysid.fits.free import NUISANCE_SCALE, PARAM_SCALE, OutputErrorProblem, default_parameters
 from ftbsysid.gap.data import FREE_COLUMNS, GapData
 from ftbsysid.model import ModelParams, StaticTables
 from ftbsysid.model.effects import EFFECTS, Effects, apply_sensor_effects
@@ -274,7 +274,7 @@ class GapProblem:
         self.vary_names = tuple(vary)
         self.vary = [PACKED_NAMES.index(n) for n in self.vary_names]
         self.nf = len(data.free)
-        self.prob = (_Problem(list(data.free), tables, self.theta0, self.vary, FREE_COLUMNS, [], 0,
+        self.prob = (OutputErrorProblem(list(data.free), tables, self.theta0, self.vary, FREE_COLUMNS, [], 0,
                               Effects().kernel_array(), clock_offsets=clock_offsets) if self.nf else None)
         if self.nf:
             # masked samples (a clipped accelerometer: gap_data) carry no weight
@@ -641,7 +641,7 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
     lo = [P[n].min for n in vary]
     hi = [P[n].max for n in vary]
     x0 = [float(theta[PACKED_NAMES.index(n)]) for n in vary]
-    scale = [max(abs(v), _SCALE.get(n, 1e-3)) for n, v in zip(vary, x0)]
+    scale = [max(abs(v), PARAM_SCALE.get(n, 1e-3)) for n, v in zip(vary, x0)]
     steps = [1e-4 * s for s in scale]
     if not fix_globals:
         for f in efields:
@@ -657,7 +657,7 @@ def refit(data: GapData, tables: StaticTables, base: ModelParams | np.ndarray, e
         x0 += list(v)
         lo += [-np.inf] * 4
         hi += [np.inf] * 4
-        scale += list(_NUISANCE_SCALE)
+        scale += list(NUISANCE_SCALE)
         steps += list(_IC_STEPS)
     for r in range(prob.n_s):
         sp = float(prob.prob.s_prior[r])

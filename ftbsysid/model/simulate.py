@@ -37,17 +37,17 @@ from typing import Any
 
 import numpy as np
 
-from . import _kernel
+from . import kernel
 from .effects import NO_EFFECTS_ARRAY, Effects
 from .params import PACKED_NAMES, ModelParams, pack_params
 from .tables import PackedTables, StaticTables
 
 # The compiled kernel indexes the parameter vector by constants; keep them in step.
-assert PACKED_NAMES.index("C_pd") == _kernel.P_C_PD
-assert PACKED_NAMES.index("tau_n") == _kernel.P_TAU_N
-assert PACKED_NAMES.index("I_A") == _kernel.P_I_A
-assert PACKED_NAMES.index("gamma_limit") == _kernel.P_GAMMA_LIMIT
-assert len(PACKED_NAMES) == _kernel.N_PARAMS
+assert PACKED_NAMES.index("C_pd") == kernel.P_C_PD
+assert PACKED_NAMES.index("tau_n") == kernel.P_TAU_N
+assert PACKED_NAMES.index("I_A") == kernel.P_I_A
+assert PACKED_NAMES.index("gamma_limit") == kernel.P_GAMMA_LIMIT
+assert len(PACKED_NAMES) == kernel.N_PARAMS
 
 #: Simulator state order.
 STATE_NAMES: tuple[str, ...] = (
@@ -161,7 +161,7 @@ def _x10(x0: Any) -> np.ndarray:
     x = np.asarray(x0, dtype=np.float64).reshape(-1)
     if x.size == 8:
         x = np.concatenate([x, [0.0, 0.0]])  # second-order blowing starts at rest
-    if x.size != _kernel.N_STATE:
+    if x.size != kernel.N_STATE:
         raise ValueError("x0 must have 8 entries (simulator state order)")
     return np.ascontiguousarray(x)
 
@@ -251,8 +251,8 @@ def simulate_raw(
     int
         Stop index, -1 if none.
     """
-    return _kernel.simulate_into(theta, packed.phi, packed.gamma, packed.cmu, packed.coef,
-                                 packed.k0, eff, t, cmu, x0, _kernel.MODE_FREE, _DUMMY_PRES,
+    return kernel.simulate_into(theta, packed.phi, packed.gamma, packed.cmu, packed.coef,
+                                 packed.k0, eff, t, cmu, x0, kernel.MODE_FREE, _DUMMY_PRES,
                                  out)
 
 
@@ -287,7 +287,7 @@ def simulate(
     """
     t = _grid(t)
     c = _input(cmu, t.size)
-    out = np.empty((t.size, _kernel.N_OUT))
+    out = np.empty((t.size, kernel.N_OUT))
     stop = simulate_raw(_theta(params), tables.packed(), t, c, _x10(x0), _eff(effects), out)
     return Trajectory.from_out(t, c, out, stop)
 
@@ -347,9 +347,9 @@ def simulate_locked(
     if x0 is None:
         x0 = initial_state(ModelParams(), tables, p[0], g[0], 0.0, 0.0, c[0])
     pk = tables.packed()
-    out = np.empty((n, _kernel.N_OUT))
-    _kernel.simulate_into(_theta(params), pk.phi, pk.gamma, pk.cmu, pk.coef, pk.k0,
-                          _eff(effects), t, c, _x10(x0), _kernel.MODE_PRESCRIBED, pres, out)
+    out = np.empty((n, kernel.N_OUT))
+    kernel.simulate_into(_theta(params), pk.phi, pk.gamma, pk.cmu, pk.coef, pk.k0,
+                          _eff(effects), t, c, _x10(x0), kernel.MODE_PRESCRIBED, pres, out)
     return Trajectory.from_out(t, c, out, -1)
 
 
@@ -394,7 +394,7 @@ def simulate_many_raw(
     its perturbations; ``out`` (m, N_total, 12) and ``stops`` (m, n_runs) int64 are
     filled in place. Arguments as returned by :func:`concat_runs`.
     """
-    _kernel.simulate_batch(thetas, packed.phi, packed.gamma, packed.cmu, packed.coef,
+    kernel.simulate_batch(thetas, packed.phi, packed.gamma, packed.cmu, packed.coef,
                            packed.k0, eff, t_cat, cmu_cat, offsets, x0s, out, stops)
 
 
@@ -423,7 +423,7 @@ def simulate_many(
     """
     t_cat, c_cat, offsets, x0s = concat_runs(runs)
     th = _theta(params)[None, :].copy()
-    out = np.empty((1, t_cat.size, _kernel.N_OUT))
+    out = np.empty((1, t_cat.size, kernel.N_OUT))
     stops = np.empty((1, len(runs)), dtype=np.int64)
     simulate_many_raw(th, tables.packed(), t_cat, c_cat, offsets, x0s, _eff(effects), out,
                       stops)
@@ -461,13 +461,13 @@ def state_derivative(
         (4,) phi_dd [rad/s^2], gamma_dd [rad/s^2], M_phi_A [N m], M_gamma_A [N m].
     """
     eff = _eff(effects).copy()
-    if eff[_kernel.E_BLOW_WN] > 0.0:
+    if eff[kernel.E_BLOW_WN] > 0.0:
         raise ValueError("state_derivative does not support the second-order blowing effect")
-    eff[_kernel.E_TAU_C] = 0.0
-    eff[_kernel.E_T_D] = 0.0
+    eff[kernel.E_TAU_C] = 0.0
+    eff[kernel.E_T_D] = 0.0
     pk = tables.packed()
-    dx = np.empty(_kernel.N_STATE)
-    aux = _kernel.rhs_free(_theta(params), pk.phi, pk.gamma, pk.cmu, pk.coef, pk.k0, eff,
+    dx = np.empty(kernel.N_STATE)
+    aux = kernel.rhs_free(_theta(params), pk.phi, pk.gamma, pk.cmu, pk.coef, pk.k0, eff,
                            _x10(x), float(cmu), dx)
     return dx[:8].copy(), aux
 
@@ -475,9 +475,9 @@ def state_derivative(
 #: Entries of ``Effects.kernel_array()`` that switch a dynamic effect on (magnitudes);
 #: the others are shapes, irrelevant while their magnitude is zero.
 _EFFECT_MAGNITUDES = np.array([
-    _kernel.E_COULOMB_ROLL, _kernel.E_COULOMB_GAMMA, _kernel.E_TUBING_K_ROLL, _kernel.E_DI_A,
-    _kernel.E_DK_G, _kernel.E_TAU_C, _kernel.E_T_D, _kernel.E_BLOW_WN, _kernel.E_DCPD, _kernel.E_DDGD,
-    _kernel.E_HYST_PHI, _kernel.E_HYST_GAMMA, _kernel.E_BEND_PHI, _kernel.E_BEND_GAMMA,
+    kernel.E_COULOMB_ROLL, kernel.E_COULOMB_GAMMA, kernel.E_TUBING_K_ROLL, kernel.E_DI_A,
+    kernel.E_DK_G, kernel.E_TAU_C, kernel.E_T_D, kernel.E_BLOW_WN, kernel.E_DCPD, kernel.E_DDGD,
+    kernel.E_HYST_PHI, kernel.E_HYST_GAMMA, kernel.E_BEND_PHI, kernel.E_BEND_GAMMA,
 ])
 
 
@@ -528,9 +528,9 @@ def simulate_sens_raw(
         int64 (n_runs,) stop indices.
     kmax : int
         Longest RK4 step in grid intervals (1: the grid, as :func:`simulate_raw`; more:
-        see ``_kernel.simulate_sens_into`` for where long steps are taken and how the
+        see ``kernel.simulate_sens_into`` for where long steps are taken and how the
         rows inside them are filled).
     """
-    _kernel.simulate_sens_batch(theta, packed.phi, packed.gamma, packed.cmu, packed.coef, packed.k0,
+    kernel.simulate_sens_batch(theta, packed.phi, packed.gamma, packed.cmu, packed.coef, packed.k0,
                                 t_cat, cmu_cat, offsets, x0s, int(kmax), vary,
                                 4 if initial_conditions else 0, cols, out, sout, stops)

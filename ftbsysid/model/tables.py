@@ -25,11 +25,11 @@ from typing import Any, Callable, Mapping, NamedTuple
 
 import numpy as np
 
-from . import _kernel
+from . import kernel
 
 
 class PackedTables(NamedTuple):
-    """Plain arrays the compiled kernel reads (see ``ftbsysid.model._kernel``)."""
+    """Plain arrays the compiled kernel reads (see ``ftbsysid.model.kernel``)."""
 
     phi: np.ndarray
     gamma: np.ndarray
@@ -250,7 +250,7 @@ class StaticTables:
         shape = p.shape
         out = np.empty((p.size, 10))
         pk = self._packed
-        _kernel.eval_points(pk.phi, pk.gamma, pk.cmu, pk.coef, pk.k0,
+        kernel.eval_points(pk.phi, pk.gamma, pk.cmu, pk.coef, pk.k0,
                             np.ascontiguousarray(p).reshape(-1),
                             np.ascontiguousarray(g).reshape(-1),
                             np.ascontiguousarray(c).reshape(-1), out)

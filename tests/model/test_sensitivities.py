@@ -201,7 +201,7 @@ def test_supported_effects() -> None:
 
 
 def test_free_fit_jacobian_equals_finite_differences(tables, monkeypatch) -> None:
-    """The free fit's Jacobian (``_Problem.sensitivities``) from the forward
+    """The free fit's Jacobian (``OutputErrorProblem.sensitivities``) from the forward
     sensitivities against its finite-difference path (central, steps 1e-4 of each
     parameter's scale as the fit uses): agreement to the differences' truncation error,
     ~ (1e-4)^2 relative; 1e-5 of each column's largest entry allowed. Both on RK4 at the
@@ -220,15 +220,15 @@ def test_free_fit_jacobian_equals_finite_differences(tables, monkeypatch) -> Non
         data.append(ff.FreeRunData(run_id=f"r{r}", path="-", t0=0.0, t=t, y=out[:, :2].copy(), cmu=cmu,
                                    x0=np.array([ph, ga, 0.1, -0.05]), sigma=np.array([4e-4, 2e-4]), t_stop=None))
     vary = [PACKED_NAMES.index(n) for n in FREE_FIT_NAMES]
-    prob = ff._Problem(data, tables, pack_params(p), vary, ("phi", "gamma"), (), 0, NO_EFFECTS_ARRAY)
+    prob = ff.OutputErrorProblem(data, tables, pack_params(p), vary, ("phi", "gamma"), (), 0, NO_EFFECTS_ARRAY)
     prob.kmax = 1
-    scale = np.concatenate([[max(abs(pack_params(p)[i]), ff._SCALE[PACKED_NAMES[i]]) for i in vary],
-                            np.tile(ff._NUISANCE_SCALE, 2)])
+    scale = np.concatenate([[max(abs(pack_params(p)[i]), ff.PARAM_SCALE[PACKED_NAMES[i]]) for i in vary],
+                            np.tile(ff.NUISANCE_SCALE, 2)])
     steps = np.concatenate([1e-4 * scale[:8], np.tile([1e-5, 1e-5, 1e-4, 1e-4], 2)])
     x = np.concatenate([pack_params(p)[vary], data[0].x0, data[1].x0]) * (1 + 1e-3)
     assert prob.analytic()
     S = prob.sensitivities(x, steps, central=True)
-    monkeypatch.setattr(ff._Problem, "analytic", lambda self: False)
+    monkeypatch.setattr(ff.OutputErrorProblem, "analytic", lambda self: False)
     S_fd = prob.sensitivities(x, steps, central=True)
     scale = np.abs(S_fd).max(axis=0)
     assert np.all(scale > 0)
@@ -237,7 +237,7 @@ def test_free_fit_jacobian_equals_finite_differences(tables, monkeypatch) -> Non
 
 def test_table_mode_steps_equal_the_moved_table(tables) -> None:
     """The Jacobian's table-mode columns move one mode at a time from the current z
-    (``_Problem._mode_step``); that must be the table and initial lags of the moved z."""
+    (``OutputErrorProblem._mode_step``); that must be the table and initial lags of the moved z."""
     from ftbsysid.fits import free as ff
 
     rng = np.random.default_rng(3)
@@ -248,7 +248,7 @@ def test_table_mode_steps_equal_the_moved_table(tables) -> None:
     data = [ff.FreeRunData(run_id=f"r{r}", path="-", t0=0.0, t=t, y=np.zeros((t.size, 2)),
                            cmu=np.full(t.size, c), x0=np.array([ph, 0.02, 0.0, 0.0]), sigma=np.array([4e-4, 2e-4]),
                            t_stop=None) for r, (ph, c) in enumerate([(0.05, 0.0), (-0.03, 0.006)])]
-    prob = ff._Problem(data, tables, pack_params(p), [0, 1], ("phi", "gamma"), modes, 2, NO_EFFECTS_ARRAY)
+    prob = ff.OutputErrorProblem(data, tables, pack_params(p), [0, 1], ("phi", "gamma"), modes, 2, NO_EFFECTS_ARRAY)
     z = np.array([0.7, -1.3])
     ic = np.array([d.x0 for d in data])
     for k, dz in ((0, 1e-2), (1, -0.5), (2, 2.0)):

@@ -335,7 +335,7 @@ def _input_at(u, t0, h, tq):
 
 
 @njit(cache=True)
-def _history_at(out, col, before, t0, h, tq, last):
+def history_at(out, col, before, t0, h, tq, last):
     """Delayed value of output column ``col`` at tq, from rows 0..last only."""
     if tq <= t0 or last < 0:
         return before
@@ -421,8 +421,8 @@ def simulate_into(th, pax, gax, cax, coef, k0, eff, t, cmu, x0, mode, pres, out)
         else:
             c1 = cmu[n]
         if use_delay:
-            g_del = _history_at(out, 1, g0, t0, hg, tn - tau_c, n - 1)
-            gdd_del = _history_at(out, 5, 0.0, t0, hg, tn - tau_c, n - 1)
+            g_del = history_at(out, 1, g0, t0, hg, tn - tau_c, n - 1)
+            gdd_del = history_at(out, 5, 0.0, t0, hg, tn - tau_c, n - 1)
         if m == MODE_PRESCRIBED:
             p0 = pres[n, 0]
             p1 = pres[n, 1]
@@ -455,8 +455,8 @@ def simulate_into(th, pax, gax, cax, coef, k0, eff, t, cmu, x0, mode, pres, out)
             cm = 0.5 * (cmu[n] + cmu[n + 1])
             c4 = cmu[n + 1]
         if use_delay:
-            g_del = _history_at(out, 1, g0, t0, hg, tn + hh - tau_c, n)
-            gdd_del = _history_at(out, 5, 0.0, t0, hg, tn + hh - tau_c, n)
+            g_del = history_at(out, 1, g0, t0, hg, tn + hh - tau_c, n)
+            gdd_del = history_at(out, 5, 0.0, t0, hg, tn + hh - tau_c, n)
         if m == MODE_PRESCRIBED:
             p0 = 0.5 * (pres[n, 0] + pres[n + 1, 0])
             p1 = 0.5 * (pres[n, 1] + pres[n + 1, 1])
@@ -474,8 +474,8 @@ def simulate_into(th, pax, gax, cax, coef, k0, eff, t, cmu, x0, mode, pres, out)
             g_del, gdd_del, use_delay, k3, aux)
         # ---- stage 4 at t_n+1
         if use_delay:
-            g_del = _history_at(out, 1, g0, t0, hg, tn + h - tau_c, n)
-            gdd_del = _history_at(out, 5, 0.0, t0, hg, tn + h - tau_c, n)
+            g_del = history_at(out, 1, g0, t0, hg, tn + h - tau_c, n)
+            gdd_del = history_at(out, 5, 0.0, t0, hg, tn + h - tau_c, n)
         if m == MODE_PRESCRIBED:
             p0 = pres[n + 1, 0]
             p1 = pres[n + 1, 1]
