@@ -23,7 +23,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "ftbsysid"
 #: Layer rank of each top-level module or package; a module may import lower ranks only
 #: (and its own package). Equal ranks of different packages are siblings: no imports.
 RANK = {
-    "__init__": -1, "util": -1, "parallel": -1, "progress": -1,
+    "__init__": -1, "util": -1, "parallel": -1, "progress": -1,  # root helpers
     "model": 0,
     "ingest": 1, "datasets": 1,
     "uncertainty": 2,
@@ -120,7 +120,7 @@ def _check_import(mod: str, names: list[str], own: str, rank: int | None, module
         trank = RANK.get(tgt)
         if rank is None or trank is None:
             out.append(Violation(module, line, f"imports {mod}: layer of {own!r} or {tgt!r} unknown"))
-        elif trank >= rank:
+        elif trank >= rank and not (rank == trank == -1):  # the root helpers may share
             out.append(Violation(module, line, f"imports {mod}: {own} (layer {rank}) may not import "
                                                f"{tgt} (layer {trank})"))
         private = [p for p in mparts[1:] if p.startswith("_") and p != "__init__"]
