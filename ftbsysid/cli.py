@@ -600,7 +600,7 @@ def control(
             if not quiet:
                 typer.echo(f"wrote {json_out}")
         if report_out is not None:
-            from ftbsysid.control.report import write_control_report
+            from ftbsysid.reports.control import write_control_report
 
             write_control_report(report_out, design)
             if not quiet:

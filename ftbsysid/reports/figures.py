@@ -18,7 +18,8 @@ from ftbsysid.reports.data import ResidualACF, RunHistory, display
 _DPI = 100
 
 
-def _figure(w: float, h: float) -> Any:
+def figure(w: float, h: float) -> Any:
+    """An empty matplotlib figure of w x h [in] at the reports' resolution, laid out by matplotlib."""
     from matplotlib.figure import Figure
 
     return Figure(figsize=(w, h), dpi=_DPI, layout="constrained")
@@ -72,7 +73,7 @@ def static_figure(db: Any) -> str:
         rows.append(("cmu", None))
     if not rows:
         raise ValueError("no holds along phi, gamma or C_mu through the origin")
-    fig = _figure(10, 3.2 * len(rows) + 0.5)
+    fig = figure(10, 3.2 * len(rows) + 0.5)
     axes = fig.subplots(len(rows), 2, squeeze=False)
     for (axis, lev), ax_row in zip(rows, axes):
         for k, (ax, ch) in enumerate(zip(ax_row, ("M_phi", "M_gamma"))):
@@ -113,7 +114,7 @@ def correlation_figure(names: Sequence[str], corr: np.ndarray, title: str) -> st
     """Heat map of a correlation matrix, coefficients written in the cells."""
     n = len(names)
     size = min(8.0, max(4.5, 0.55 * n + 2.0))
-    fig = _figure(size + 1.2, size)
+    fig = figure(size + 1.2, size)
     ax = fig.subplots()
     im = ax.imshow(np.asarray(corr, float), cmap="RdBu_r", vmin=-1.0, vmax=1.0)
     ax.set_xticks(range(n), labels=list(names), rotation=60, ha="right", fontsize=8 if n > 10 else 9)
@@ -134,7 +135,7 @@ def step_figure(curves: Sequence[tuple[str, Mapping[str, Any]]], channels: Seque
                 lag_of: Mapping[str, str], taus: Mapping[str, float]) -> str:
     """Moment increments after each blowing step, measured and the fitted first-order lag
     (paper Fig. 10); time from the step, zoomed on the transient (ten lags)."""
-    fig = _figure(10, 4.2)
+    fig = figure(10, 4.2)
     axes = np.atleast_1d(fig.subplots(1, len(channels), squeeze=False)[0])
     cols = _colors(len(curves))
     for ax, ch in zip(axes, channels):
@@ -163,7 +164,7 @@ def step_figure(curves: Sequence[tuple[str, Mapping[str, Any]]], channels: Seque
 
 def free_figure(outputs: Sequence[str], hist: Sequence[RunHistory]) -> str:
     """Measured (solid) and simulated (dashed) free motion, one panel per output (Fig. 11)."""
-    fig = _figure(10, 2.6 * len(outputs) + 0.6)
+    fig = figure(10, 2.6 * len(outputs) + 0.6)
     axes = fig.subplots(len(outputs), 1, sharex=True, squeeze=False)[:, 0]
     cols = _colors(len(hist))
     for c, h in zip(cols, hist):
@@ -187,7 +188,7 @@ def free_figure(outputs: Sequence[str], hist: Sequence[RunHistory]) -> str:
 
 def residual_figure(outputs: Sequence[str], hist: Sequence[RunHistory]) -> str:
     """Residuals (measured - simulated) per output with the +-2 sigma band of the noise floor."""
-    fig = _figure(10, 2.3 * len(outputs) + 0.6)
+    fig = figure(10, 2.3 * len(outputs) + 0.6)
     axes = fig.subplots(len(outputs), 1, sharex=True, squeeze=False)[:, 0]
     cols = _colors(len(hist))
     tmax = max(float(h.t[-1]) for h in hist)
@@ -211,7 +212,7 @@ def residual_figure(outputs: Sequence[str], hist: Sequence[RunHistory]) -> str:
 
 def acf_figure(outputs: Sequence[str], acf: ResidualACF, run_ids: Sequence[str]) -> str:
     """Residual autocorrelation per output: pooled (thick), per run (thin), 95 % white band."""
-    fig = _figure(10, 2.3 * len(outputs) + 0.6)
+    fig = figure(10, 2.3 * len(outputs) + 0.6)
     axes = fig.subplots(len(outputs), 1, sharex=True, squeeze=False)[:, 0]
     cols = _colors(len(acf.per_run))
     lag_ms = 1e3 * acf.lags

@@ -30,9 +30,9 @@ def _unique_ev(ev: np.ndarray) -> list[complex]:
 
 def closed_loop_figure(design: Any) -> str:
     """phi, gamma and C_mu against time for each gain (paper Fig. 13)."""
-    from ftbsysid.reports.figures import _figure, png
+    from ftbsysid.reports.figures import figure, png
 
-    fig = _figure(9.0, 6.5)
+    fig = figure(9.0, 6.5)
     ax = fig.subplots(3, 1, sharex=True)
     for label, g in design.gains.items():
         tr = g.prediction.trajectory
