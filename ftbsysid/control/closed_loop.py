@@ -1,20 +1,10 @@
-"""Closed-loop prediction on the nonlinear model: sampled controller, relay-like blowing.
+"""Closed-loop prediction of a gain on the nonlinear model, and the linear sampled loop.
 
-The controller of the rig is digital: at each sample it reads phi and gamma, updates the
-paper's estimator (:mod:`ftbsysid.control.estimator`), computes ``dC_mu = -K x_hat`` and
-commands the blowing of paper Eq. 13, ``C_mu = sign(dC_mu) (C_mu0 + |dC_mu|)`` limited to
-``|C_mu| <= cmu_max``; the command is held until the next sample. The plant is the
-nonlinear model with its static tables, so the blowing acts through the tables' own
-(relay-like) characteristic F(C_mu), not through the describing-function gains the design
-used.
-
-Why a separate stepper: the model's simulator takes the whole input history up front; here
-the input is computed from the state while integrating. :func:`_closed_loop_into` is the
-RK4 loop of ``ftbsysid.model.kernel.simulate_into`` with the controller inside, calling
-the same compiled right-hand side (``kernel.rhs``), delay histories (``history_at``) and
-stop logic, so the physics is not forked. Between two controller samples the model is
-integrated with ``n_sub`` RK4 steps at the held command (a blowing dead time ``T_d`` of
-the effects is applied to the held sequence).
+:class:`ClosedLoopPredictor` flies the rig's digital controller (the paper's estimator, the
+gain, the relay-like blowing of Eq. 13 and its limit; :mod:`ftbsysid.model.closed_loop`)
+on the nonlinear model and judges the run (settling, blowing used, stops);
+:func:`sampled_loop` is the same loop linearised, plant, estimator and gain as one discrete
+system; :func:`compare_runs` predicts measured closed_loop runs from their release.
 """
 
 from __future__ import annotations
@@ -24,160 +14,24 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
-from numba import njit
 from scipy.linalg import expm
 
 from ftbsysid._util import jsonable
-from ftbsysid.model import kernel as _k
-from ftbsysid.model.effects import NO_EFFECTS_ARRAY, Effects
-from ftbsysid.model.params import LinearBlowing, ModelParams, pack_params
-from ftbsysid.model.simulate import Trajectory, initial_state
+from ftbsysid.model.closed_loop import (
+    DEG,
+    TAU_F,
+    ClosedLoopRun,
+    EstimatorMatrices,
+    PaperEstimator,
+    controller_noise,
+    simulate_closed_loop,
+)
+from ftbsysid.model.effects import Effects
+from ftbsysid.model.params import ModelParams
+from ftbsysid.model.simulate import Trajectory
 from ftbsysid.model.tables import StaticTables
 
-from .estimator import EstimatorMatrices, PaperEstimator
-
-DEG = math.pi / 180.0
-
-
-# ------------------------------------------------------------------------ the stepper
-
-
-@njit(cache=True)
-def _blow(u, c0, cmax):
-    """Paper Eq. 13 with the blowing limit: signed C_mu for the increment u."""
-    s = 1.0 if u >= 0.0 else -1.0
-    c = s * (c0 + abs(u)) if c0 > 0.0 else u
-    if c > cmax:
-        c = cmax
-    elif c < -cmax:
-        c = -cmax
-    return c
-
-
-@njit(cache=True)
-def _applied(c, c0):
-    """The increment that the command c realises (the estimator's input)."""
-    if c0 <= 0.0:
-        return c
-    s = 1.0 if c >= 0.0 else -1.0
-    return s * (abs(c) - c0)
-
-
-@njit(cache=True)
-def _closed_loop_into(th, pax, gax, cax, coef, k0, eff, t0, h, n_sub, x0, KH, KDy, F, Gy, Gu,
-                      s0, y_E, c0, cmax, noise, out, cmu_fine, ctrl, xhat):
-    """RK4 with a sampled controller; fills out (N, 12), cmu_fine (N,), ctrl, xhat.
-
-    Controller sample k (k < n_ctrl = noise.shape[0]) is at fine index k * n_sub; ctrl[k]
-    = (u, u_applied, C_mu); xhat[k] the estimate (8). Returns the stop index (-1: none).
-    """
-    n_t = out.shape[0]
-    n_ctrl = noise.shape[0]
-    dt_c = h * n_sub
-    x = np.empty(_k.N_STATE)
-    for i in range(_k.N_STATE):
-        x[i] = x0[i]
-    s = s0.copy()
-    k1 = np.empty(_k.N_STATE)
-    k2 = np.empty(_k.N_STATE)
-    k3 = np.empty(_k.N_STATE)
-    k4 = np.empty(_k.N_STATE)
-    xs = np.empty(_k.N_STATE)
-    aux = np.empty(4)
-    hist = np.zeros(n_ctrl)
-    t_d = eff[_k.E_T_D]
-    tau_c = eff[_k.E_TAU_C]
-    use_delay = tau_c > 0.0
-    g0 = x0[1]
-    plim = th[_k.P_PHI_LIMIT]
-    glim = th[_k.P_GAMMA_LIMIT]
-    m = _k.MODE_FREE
-    stop = -1
-    if _k.at_stop(x, plim, glim):
-        m = _k.MODE_STOPPED
-        stop = 0
-    g_del = 0.0
-    gdd_del = 0.0
-    kc = 0
-    for n in range(n_t):
-        tn = t0 + n * h
-        # ---- the controller samples
-        if n % n_sub == 0 and n // n_sub < n_ctrl:
-            kc = n // n_sub
-            y1 = x[0] - y_E[0] + noise[kc, 0]
-            y2 = x[1] - y_E[1] + noise[kc, 1]
-            for i in range(8):
-                v = KDy[i, 0] * y1 + KDy[i, 1] * y2
-                for j in range(6):
-                    v += KH[i, j] * s[j]
-                xhat[kc, i] = v
-            u = 0.0
-            for i in range(8):
-                u -= Gu[6 + i] * xhat[kc, i]  # Gu[6:] holds K (see the wrapper)
-            c = _blow(u, c0, cmax)
-            ua = _applied(c, c0)
-            ctrl[kc, 0] = u
-            ctrl[kc, 1] = ua
-            ctrl[kc, 2] = c
-            hist[kc] = c
-            sn = np.empty(6)
-            for i in range(6):
-                v = Gy[i, 0] * y1 + Gy[i, 1] * y2 + Gu[i] * ua
-                for j in range(6):
-                    v += F[i, j] * s[j]
-                sn[i] = v
-            s = sn
-        cmu_fine[n] = hist[kc]
-        # ---- stage 1 at t_n
-        if t_d > 0.0:
-            idx = int(math.floor((tn - t_d - t0) / dt_c + 1e-9))
-            c1 = hist[idx] if idx >= 0 else 0.0
-        else:
-            c1 = hist[kc]
-        if use_delay:
-            g_del = _k.history_at(out, 1, g0, t0, h, tn - tau_c, n - 1)
-            gdd_del = _k.history_at(out, 5, 0.0, t0, h, tn - tau_c, n - 1)
-        _k.rhs(th, pax, gax, cax, coef, k0, eff, x, c1, m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-               g_del, gdd_del, use_delay, k1, aux)
-        for i in range(4):
-            out[n, i] = x[i]
-        _k.store_row(out, n, x, aux)
-        if n == n_t - 1:
-            break
-        hh = 0.5 * h
-        if t_d > 0.0:
-            idx = int(math.floor((tn + hh - t_d - t0) / dt_c + 1e-9))
-            cm = hist[idx] if idx >= 0 else 0.0
-            idx = int(math.floor((tn + h - t_d - t0) / dt_c - 1e-9))
-            c4 = hist[idx] if idx >= 0 else 0.0
-        else:
-            cm = c1
-            c4 = c1
-        if use_delay:
-            g_del = _k.history_at(out, 1, g0, t0, h, tn + hh - tau_c, n)
-            gdd_del = _k.history_at(out, 5, 0.0, t0, h, tn + hh - tau_c, n)
-        for i in range(_k.N_STATE):
-            xs[i] = x[i] + hh * k1[i]
-        _k.rhs(th, pax, gax, cax, coef, k0, eff, xs, cm, m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-               g_del, gdd_del, use_delay, k2, aux)
-        for i in range(_k.N_STATE):
-            xs[i] = x[i] + hh * k2[i]
-        _k.rhs(th, pax, gax, cax, coef, k0, eff, xs, cm, m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-               g_del, gdd_del, use_delay, k3, aux)
-        if use_delay:
-            g_del = _k.history_at(out, 1, g0, t0, h, tn + h - tau_c, n)
-            gdd_del = _k.history_at(out, 5, 0.0, t0, h, tn + h - tau_c, n)
-        for i in range(_k.N_STATE):
-            xs[i] = x[i] + h * k3[i]
-        _k.rhs(th, pax, gax, cax, coef, k0, eff, xs, c4, m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-               g_del, gdd_del, use_delay, k4, aux)
-        h6 = h / 6.0
-        for i in range(_k.N_STATE):
-            x[i] = x[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-        if m == _k.MODE_FREE and _k.at_stop(x, plim, glim):
-            m = _k.MODE_STOPPED
-            stop = n + 1
-    return stop
+from .result import ControlResult, fmt
 
 
 # ------------------------------------------------------------------------ settings
@@ -216,7 +70,7 @@ class ClosedLoopSettings:
     duration: float = 5.0
     cmu_max: float = 0.08
     C_mu0: float | None = None
-    tau_f: float = 0.01
+    tau_f: float = TAU_F
     noise_deg: float = 0.0
     seed: int = 0
     settle_phi_deg: float = 2.0
@@ -240,7 +94,7 @@ class ClosedLoopSettings:
 
 
 @dataclass(frozen=True, eq=False)
-class ClosedLoopPrediction:
+class ClosedLoopPrediction(ControlResult):
     """A closed-loop run of the nonlinear model.
 
     Attributes
@@ -311,7 +165,23 @@ class ClosedLoopPrediction:
                 float(np.sqrt(np.mean((tr.gamma[sl] - self.gamma_E) ** 2))),
                 float(np.count_nonzero(np.diff(np.sign(c))) / span))
 
+    @property
+    def title(self) -> str:
+        return f"closed loop of the {self.label} gain on the nonlinear model"
+
+    def rows(self) -> list[tuple[str, str]]:
+        osc = self.residual_oscillation()
+        return [("stable (settled, no stop)", "yes" if self.stable else "no"),
+                ("settling time [s]", fmt(self.settling_time)), ("stop time [s]", fmt(self.stop_time)),
+                ("mean C_mu [-]", fmt(self.mean_cmu)), ("mean |C_mu| [-]", fmt(self.mean_abs_cmu)),
+                ("peak |C_mu| [-]", fmt(self.peak_cmu)),
+                ("mean C_mu right, left [-]", f"{fmt(self.mean_slot[0])}, {fmt(self.mean_slot[1])}"),
+                ("saturated fraction [-]", fmt(self.saturated_fraction)),
+                ("residual rms phi, gamma [deg]", f"{fmt(math.degrees(osc[0]))}, {fmt(math.degrees(osc[1]))}"),
+                ("side switches [1/s]", fmt(osc[2]))]
+
     def summary(self) -> dict[str, Any]:
+        """The judged quantities, JSON-safe (``to_dict`` without the time histories)."""
         tr = self.trajectory
         osc = self.residual_oscillation()
         return jsonable({
@@ -409,48 +279,30 @@ class ClosedLoopPredictor:
             ``settings.noise_deg`` and ``settings.seed``.
         """
         s = self.settings
-        est = self.estimator(design_params, blowing)
-        c0 = float(blowing.C_mu0 if s.C_mu0 is None else s.C_mu0)
         n_ctrl = int(round(s.duration * s.rate_hz))
-        n_sub = int(s.n_sub)
-        h = 1.0 / (s.rate_hz * n_sub)
-        if noise is None:
-            rng = np.random.default_rng(s.seed)
-            noise = rng.normal(0.0, s.noise_deg * DEG, (n_ctrl, 2)) if s.noise_deg > 0 else np.zeros((n_ctrl, 2))
-        noise = np.ascontiguousarray(noise, dtype=np.float64)
+        noise = controller_noise(n_ctrl, s.noise_deg, s.seed) if noise is None else np.asarray(noise, float)
         if noise.shape != (n_ctrl, 2):
             raise ValueError(f"noise must have shape ({n_ctrl}, 2)")
-        K = np.asarray(K, float).reshape(8)
-        n_t = n_ctrl * n_sub + 1
-        x0 = np.concatenate([initial_state(params, tables, phi0, gamma0), [0.0, 0.0]])
-        y0 = np.array([phi0 - phi_E, gamma0 - gamma_E])
-        s0 = est.initial(y0, 0.0)
-        out = np.empty((n_t, _k.N_OUT))
-        cmu_fine = np.empty(n_t)
-        ctrl = np.zeros((n_ctrl, 3))
-        xhat = np.zeros((n_ctrl, 8))
-        Gu = np.concatenate([est.Gu, K])  # K rides along in Gu[6:] (one fewer argument)
-        pk = tables.packed()
-        eff = NO_EFFECTS_ARRAY if effects is None else effects.kernel_array()
-        stop = _closed_loop_into(pack_params(params), pk.phi, pk.gamma, pk.cmu, pk.coef, pk.k0, eff,
-                                 float(t0), h, n_sub, x0, np.ascontiguousarray(est.H),
-                                 np.ascontiguousarray(est.Dy), np.ascontiguousarray(est.F),
-                                 np.ascontiguousarray(est.Gy), Gu, s0, np.array([phi_E, gamma_E]),
-                                 c0, float(s.cmu_max), noise, out, cmu_fine, ctrl, xhat)
-        t = t0 + np.arange(n_t) * h
-        tr = Trajectory.from_out(t, cmu_fine, out, stop)
-        t_ctrl = t0 + np.arange(n_ctrl) / s.rate_hz
-        cm = ctrl[:, 2]
-        st = settling_time(t, tr.phi - phi_E, tr.gamma - gamma_E, s.settle_phi_deg * DEG, s.settle_gamma_deg * DEG)
-        stop_t = float(t[stop] - t0) if stop >= 0 else float("nan")
+        c0 = float(blowing.C_mu0 if s.C_mu0 is None else s.C_mu0)
+        run = simulate_closed_loop(params, tables, self.estimator(design_params, blowing), K, (phi0, gamma0),
+                                   (phi_E, gamma_E), rate_hz=s.rate_hz, n_sub=int(s.n_sub), C_mu0=c0,
+                                   cmu_max=s.cmu_max, noise=noise, effects=effects, t0=t0)
+        return self._judge(run, label, phi_E, gamma_E, c0, float(t0))
+
+    def _judge(self, run: ClosedLoopRun, label: str, phi_E: float, gamma_E: float, c0: float,
+               t0: float) -> ClosedLoopPrediction:
+        """Settling, blowing used and stops of a closed-loop run."""
+        s = self.settings
+        tr, cm, stop = run.trajectory, run.cmu, run.stop_index
+        st = settling_time(tr.t, tr.phi - phi_E, tr.gamma - gamma_E, s.settle_phi_deg * DEG, s.settle_gamma_deg * DEG)
         return ClosedLoopPrediction(
-            label=label, trajectory=tr, t_ctrl=t_ctrl, u=ctrl[:, 0].copy(), cmu=cm.copy(), x_hat=xhat,
+            label=label, trajectory=tr, t_ctrl=run.t_ctrl, u=run.u, cmu=cm, x_hat=run.x_hat,
             phi_E=phi_E, gamma_E=gamma_E, settings=s, C_mu0=c0,
             settling_time=float("nan") if stop >= 0 else st,
             mean_cmu=float(np.mean(cm)), mean_abs_cmu=float(np.mean(np.abs(cm))),
             peak_cmu=float(np.max(np.abs(cm))),
             mean_slot=(float(np.mean(np.maximum(cm, 0.0))), float(np.mean(np.maximum(-cm, 0.0)))),
-            stop_time=stop_t,
+            stop_time=float(tr.t[stop] - t0) if stop >= 0 else float("nan"),
             saturated_fraction=float(np.mean(np.abs(cm) >= s.cmu_max * (1 - 1e-12))),
         )
 
@@ -500,7 +352,7 @@ def sampled_eigenvalues(A: np.ndarray, B: np.ndarray, K: Any, est: EstimatorMatr
 
 
 @dataclass(frozen=True)
-class RunComparison:
+class RunComparison(ControlResult):
     """Closed-loop prediction against one measured closed_loop run.
 
     Attributes
@@ -527,6 +379,18 @@ class RunComparison:
     mean_abs_cmu: tuple[float, float]
     peak_cmu: tuple[float, float]
     settled: tuple[bool, bool]
+
+    @property
+    def title(self) -> str:
+        return f"closed-loop prediction against run {self.run_id}"
+
+    def rows(self) -> list[tuple[str, str]]:
+        return [("release phi, gamma [deg]", f"{fmt(self.release_deg[0])}, {fmt(self.release_deg[1])}"),
+                ("rms phi, gamma [deg]", f"{fmt(self.rms_phi_deg)}, {fmt(self.rms_gamma_deg)}"),
+                ("largest |phi|, |gamma| measured [deg]", f"{fmt(self.max_phi_deg)}, {fmt(self.max_gamma_deg)}"),
+                ("mean |C_mu| measured, predicted [-]", f"{fmt(self.mean_abs_cmu[0])}, {fmt(self.mean_abs_cmu[1])}"),
+                ("peak |C_mu| measured, predicted [-]", f"{fmt(self.peak_cmu[0])}, {fmt(self.peak_cmu[1])}"),
+                ("settled measured, predicted", f"{self.settled[0]}, {self.settled[1]}")]
 
     def to_dict(self) -> dict[str, Any]:
         return jsonable(dict(vars(self)))
@@ -590,66 +454,3 @@ def _events(ev: Any) -> list[tuple[str, float]]:
         else:
             out.append((str(e[0]), float(e[1])))
     return out
-
-
-# ------------------------------------------------------------------ synthetic campaigns
-
-
-def truth_controller(spec: Any, tables: StaticTables) -> dict[str, Any]:
-    """The controller the synthetic rig flies: designed on the truth (a perfect model).
-
-    ``spec.plan.closed_loop_gain``: ``"lqr"`` (default :class:`~ftbsysid.control.lqr.
-    LQRWeights` on the truth's linearisation at ``closed_loop_cmu0``, amplitude 0.01) or
-    ``"paper"`` (Eq. 22). Returns a JSON-safe description (it goes into truth.json).
-    """
-    from ftbsysid.model import linearise
-
-    from .lqr import LQR, PAPER_K
-
-    plan = spec.plan
-    gain = str(plan.closed_loop_gain)
-    if gain not in ("lqr", "paper"):
-        raise ValueError(f"plan.closed_loop_gain: expected 'lqr' or 'paper', got {gain!r}")
-    lm = linearise(spec.model, tables, C_mu0=float(plan.closed_loop_cmu0), amplitude=0.01)
-    K = LQR().fit(lm.A, lm.B).K if gain == "lqr" else PAPER_K
-    return jsonable({
-        "gain": gain, "K": K, "blowing": lm.blowing.to_dict(), "phi_E": float(lm.x_E[2]),
-        "gamma_E": float(lm.x_E[3]), "rate_hz": float(plan.closed_loop_rate_hz),
-        "C_mu0": float(plan.closed_loop_cmu0), "cmu_max": float(plan.closed_loop_cmu_max),
-        "tau_f": ClosedLoopSettings().tau_f, "noise_deg": float(spec.sensors.noise_pot_deg),
-    })
-
-
-def synthetic_closed_loop(spec: Any, tables: StaticTables, effects: Effects | None, t: np.ndarray,
-                          phi0: float, gamma0: float, seed: int) -> tuple[Trajectory, dict[str, Any]]:
-    """A closed_loop run of the synthetic rig on the generator's fine grid ``t``.
-
-    The controller reads the attitude with the potentiometer noise of ``spec.sensors``
-    (drawn from ``seed``). Returns the trajectory on ``t`` (``cmu``: the command) and the
-    controller description.
-    """
-    ctl = truth_controller(spec, tables)
-    h = float(t[1] - t[0])
-    rate = ctl["rate_hz"]
-    n_sub = max(1, int(round(1.0 / (rate * h))))
-    n_ctrl = int(math.ceil((t[-1] - t[0]) * rate)) + 1
-    st = ClosedLoopSettings(rate_hz=rate, n_sub=n_sub, duration=n_ctrl / rate, cmu_max=ctl["cmu_max"],
-                            C_mu0=ctl["C_mu0"], tau_f=ctl["tau_f"], noise_deg=ctl["noise_deg"], seed=int(seed))
-    pred = ClosedLoopPredictor(st).predict(
-        spec.model, tables, spec.model, LinearBlowing(**ctl["blowing"]), np.asarray(ctl["K"]), phi0, gamma0,
-        ctl["phi_E"], ctl["gamma_E"], label=ctl["gain"], effects=effects, t0=float(t[0]))
-    tr = pred.trajectory
-    if tr.t.size >= t.size and abs(tr.t[1] - tr.t[0] - h) <= 1e-9 * h:
-        cols = {n: getattr(tr, n)[: t.size] for n in (
-            "phi", "gamma", "phi_d", "gamma_d", "phi_dd", "gamma_dd", "lambda1", "lambda2", "zeta1",
-            "zeta2", "M_phi_A", "M_gamma_A", "cmu")}
-        stop = tr.stop_index if tr.stop_index < t.size else -1
-    else:  # controller rate not a divisor of the fine rate: resample
-        cols = {n: np.interp(t, tr.t, getattr(tr, n)) for n in (
-            "phi", "gamma", "phi_d", "gamma_d", "phi_dd", "gamma_dd", "lambda1", "lambda2", "zeta1",
-            "zeta2", "M_phi_A", "M_gamma_A")}
-        k = np.clip(np.floor((t - t[0]) * rate + 1e-9).astype(int), 0, pred.cmu.size - 1)
-        cols["cmu"] = pred.cmu[k]
-        stop = int(np.searchsorted(t, tr.t[tr.stop_index])) if tr.stop_index >= 0 else -1
-        stop = stop if stop < t.size else -1
-    return Trajectory(t=np.asarray(t, float), stop_index=int(stop), **cols), ctl

@@ -28,13 +28,14 @@ from .closed_loop import (
 )
 from .lqr import LQR, PAPER_K, LQRResult, LQRWeights, gain_result
 from .plant import ControlPlant
+from .result import ControlResult, fmt
 from .robustness import Robustness, RobustnessResult
 
 SCHEMA = "ftbsysid.control/1"
 
 
 @dataclass(frozen=True, eq=False)
-class GainEvaluation:
+class GainEvaluation(ControlResult):
     """One gain on the linear and nonlinear model.
 
     Attributes
@@ -57,7 +58,20 @@ class GainEvaluation:
 
     @property
     def sampled_stable(self) -> bool:
+        """Every eigenvalue of the sampled loop with the estimator in the left half plane."""
         return bool(self.sampled_eigenvalues.real.max() < 0)
+
+    @property
+    def title(self) -> str:
+        return f"{self.lqr.label} gain"
+
+    def rows(self) -> list[tuple[str, str]]:
+        pr = self.prediction
+        return [*self.lqr.rows(),
+                ("sampled with estimator", "stable" if self.sampled_stable else "UNSTABLE"),
+                ("slowest sampled eigenvalue [1/s]", fmt(complex(self.sampled_eigenvalues[0]))),
+                *((f"nonlinear: {k}", v) for k, v in pr.rows()),
+                *(() if self.robustness is None else ((f"robustness: {k}", v) for k, v in self.robustness.rows()))]
 
     def to_dict(self) -> dict[str, Any]:
         d = self.lqr.to_dict()
@@ -70,7 +84,7 @@ class GainEvaluation:
 
 
 @dataclass(frozen=True, eq=False)
-class ControlDesign:
+class ControlDesign(ControlResult):
     """Everything ``ftbsysid control`` reports.
 
     Attributes
@@ -114,8 +128,18 @@ class ControlDesign:
             "warnings": list(self.warnings),
         })
 
+    @property
+    def title(self) -> str:
+        return f"control design from {self.plant.source or 'parameters'}"
+
+    def rows(self) -> list[tuple[str, str]]:
+        unst = [e for e in self.eig_open if e.real > 0]
+        return [("unstable open-loop eigenvalues [1/s]", ", ".join(fmt(complex(e), 3) for e in unst) or "none"),
+                *((f"{k}: {q}", v) for k, g in self.gains.items() for q, v in g.rows()),
+                *(("warning", w) for w in self.warnings)]
+
     def report(self) -> str:
-        """Plain-text summary."""
+        """Plain-text summary (the ``ftbsysid control`` command's output)."""
         ev = self.eig_open
         lines = [f"control design from {self.plant.source or 'parameters'}",
                  "  open loop: unstable eigenvalues "

@@ -19,79 +19,15 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
-from scipy.linalg import solve_continuous_are
 
 from ftbsysid._util import jsonable
+from ftbsysid.model.closed_loop import PAPER_K, WEIGHT_NAMES, BadWeights, LQRWeights, lqr_gain
 from ftbsysid.model.linearise import LIN_STATE_NAMES
 
-#: The paper's gain (Eq. 22, model.md), state order LIN_STATE_NAMES, u = -K x.
-PAPER_K = np.array([0.00102, 0.03198, 0.00271, 0.25156, -0.29918, 0.11332, -0.29918, 0.11332])
+from .result import ControlResult, fmt
 
-WEIGHT_NAMES: tuple[str, ...] = ("phi_d", "gamma_d", "phi", "gamma", "dC_mu")
-
-
-class BadWeights(ValueError):
-    """LQR weights that are unknown, negative or not numbers."""
-
-
-@dataclass(frozen=True)
-class LQRWeights:
-    """Diagonal LQR weights (Bryson-style: 1 / acceptable value squared).
-
-    Attributes
-    ----------
-    phi_d, gamma_d : float
-        On the rates [1/(rad/s)^2].
-    phi, gamma : float
-        On the attitude deviations [1/rad^2].
-    dC_mu : float
-        On the blowing increment [-], > 0.
-
-    The defaults are this toolkit's choice, not the paper's (it does not print its
-    weights): rates of about 1 rad/s, phi of 20 deg and gamma of 5 deg against a
-    dC_mu of 0.02. On the paper's model this gives gains of the paper's size (the gamma
-    gain 0.26 against its 0.25) and a closed loop of the paper's speed (slowest pair at
-    about -2.2 +- 8.1j 1/s), with a peak C_mu of about 0.05 from the paper's release.
-    """
-
-    phi_d: float = 1.0
-    gamma_d: float = 1.0
-    phi: float = 1.0 / math.radians(20.0) ** 2
-    gamma: float = 1.0 / math.radians(5.0) ** 2
-    dC_mu: float = 1.0 / 0.02 ** 2
-
-    def __post_init__(self) -> None:
-        for n in WEIGHT_NAMES:
-            v = getattr(self, n)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise BadWeights(f"weights: {n}: expected a finite number >= 0, got {v!r}")
-        if not self.dC_mu > 0:
-            raise BadWeights("weights: dC_mu: must be > 0 (the Riccati equation needs R > 0)")
-
-    @classmethod
-    def parse(cls, text: str) -> "LQRWeights":
-        """From ``"phi=3283,gamma=8207,dC_mu=1111"`` (names of ``WEIGHT_NAMES``)."""
-        vals: dict[str, float] = {}
-        for item in (s.strip() for s in text.split(",")):
-            if not item:
-                continue
-            if "=" not in item:
-                raise BadWeights(f"weights: {item!r}: expected name=value")
-            k, v = (s.strip() for s in item.split("=", 1))
-            if k not in WEIGHT_NAMES:
-                raise BadWeights(f"weights: {k}: unknown (use {', '.join(WEIGHT_NAMES)})")
-            try:
-                vals[k] = float(v)
-            except ValueError:
-                raise BadWeights(f"weights: {k}: {v!r} is not a number") from None
-        return cls(**vals)
-
-    def Q(self) -> np.ndarray:
-        """(8, 8) state weight in LIN_STATE_NAMES order (zeros on the lags)."""
-        return np.diag([self.phi_d, self.gamma_d, self.phi, self.gamma, 0.0, 0.0, 0.0, 0.0])
-
-    def to_dict(self) -> dict[str, float]:
-        return {n: float(getattr(self, n)) for n in WEIGHT_NAMES}
+__all__ = ["LQR", "PAPER_K", "WEIGHT_NAMES", "BadWeights", "LQRResult", "LQRWeights", "Margins", "gain_result",
+           "margins"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -211,7 +147,7 @@ def margins(A: np.ndarray, B: np.ndarray, K: np.ndarray) -> Margins:
 
 
 @dataclass(frozen=True, eq=False)
-class LQRResult:
+class LQRResult(ControlResult):
     """A state-feedback gain with its closed-loop properties.
 
     Attributes
@@ -242,7 +178,21 @@ class LQRResult:
 
     @property
     def stable(self) -> bool:
+        """Every eigenvalue of A - B K in the left half plane."""
         return bool(self.eig_closed.real.max() < 0)
+
+    @property
+    def title(self) -> str:
+        return f"{self.label} gain on the linear model"
+
+    def rows(self) -> list[tuple[str, str]]:
+        m = self.margins
+        return [*((f"K {n}", fmt(k, 5)) for n, k in zip(LIN_STATE_NAMES, self.K)),
+                ("closed loop stable", "yes" if self.stable else "no"),
+                ("slowest closed-loop eigenvalue [1/s]", fmt(complex(self.eig_closed[0]))),
+                ("gain margin [-]", f"{fmt(m.gain_low, 3)} .. {fmt(m.gain_high, 3)}"),
+                ("phase margin [deg]", fmt(m.phase_margin_deg, 3)), ("crossover [rad/s]", fmt(m.crossover, 3)),
+                ("delay margin [s]", fmt(m.delay_margin, 3))]
 
     def to_dict(self) -> dict[str, Any]:
         def ev(e: np.ndarray) -> list[list[float]]:
@@ -282,14 +232,7 @@ class LQR:
     """
 
     def __init__(self, weights: LQRWeights | Mapping[str, float] | None = None) -> None:
-        if weights is None:
-            weights = LQRWeights()
-        elif not isinstance(weights, LQRWeights):
-            unknown = set(weights) - set(WEIGHT_NAMES)
-            if unknown:
-                raise BadWeights(f"weights: {', '.join(sorted(unknown))}: unknown")
-            weights = LQRWeights(**{k: float(v) for k, v in weights.items()})
-        self.weights = weights
+        self.weights = LQRWeights.coerce(weights)
 
     def fit(self, A: np.ndarray, B: np.ndarray) -> LQRResult:
         """Solve the Riccati equation for (A, B).
@@ -310,9 +253,5 @@ class LQR:
         numpy.linalg.LinAlgError
             When the pair is not stabilisable (no stabilising solution).
         """
-        A = np.asarray(A, float)
-        b = np.asarray(B, float).reshape(-1, 1)
-        r = self.weights.dC_mu
-        P = solve_continuous_are(A, b, self.weights.Q(), np.array([[r]]))
-        K = (b.T @ P).reshape(-1) / r
-        return gain_result(A, b.reshape(-1), K, label="lqr", P=P, weights=self.weights)
+        K, P = lqr_gain(A, B, self.weights)
+        return gain_result(A, B, K, label="lqr", P=P, weights=self.weights)

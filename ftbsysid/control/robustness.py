@@ -27,10 +27,11 @@ from ftbsysid.model import LinearBlowing, ModelParams, linear_matrices
 
 from .closed_loop import ClosedLoopPredictor, sampled_loop
 from .plant import BLOWING_NAMES, ControlPlant
+from .result import ControlResult, fmt
 
 
 @dataclass(frozen=True, eq=False)
-class RobustnessResult:
+class RobustnessResult(ControlResult):
     """Fraction of parameter draws the controller keeps stable.
 
     Attributes
@@ -63,6 +64,18 @@ class RobustnessResult:
     spectral_radius: tuple[float, float, float]
     n_nonlinear: int
     fraction_stable_nonlinear: float
+
+    @property
+    def title(self) -> str:
+        return f"robustness of the {self.label} gain over the fit's uncertainty"
+
+    def rows(self) -> list[tuple[str, str]]:
+        sr = self.spectral_radius
+        return [("varied", ", ".join(self.varied) or "-"), ("draws (valid)", f"{self.n_draws} ({self.n_valid})"),
+                ("stable [%]", fmt(100 * self.fraction_stable, 3)),
+                ("95 % interval [%]", f"{fmt(100 * self.ci95[0], 3)} .. {fmt(100 * self.ci95[1], 3)}"),
+                ("spectral radius 5, 50, 95 % [-]", ", ".join(fmt(x) for x in sr)),
+                ("nonlinear stable [%]", f"{fmt(100 * self.fraction_stable_nonlinear, 3)} of {self.n_nonlinear}")]
 
     def to_dict(self) -> dict[str, Any]:
         return jsonable(dict(vars(self)))

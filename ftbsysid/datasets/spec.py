@@ -175,7 +175,7 @@ class PlanSpec:
     closed_loop_s : float
         Controlled time after release [s].
     closed_loop_gain : str
-        ``"lqr"``: LQR with the default weights of ``ftbsysid.control`` on the truth's
+        ``"lqr"``: LQR with the default weights (``ftbsysid.model.closed_loop.LQRWeights``) on the truth's
         linearisation; ``"paper"``: the paper's K (Eq. 22).
     closed_loop_rate_hz : float
         Controller sample rate [Hz].
