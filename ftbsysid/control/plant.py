@@ -237,109 +237,106 @@ def _parts(doc: Any, path: str) -> list[tuple[str, Mapping[str, Any]]]:
     return parts
 
 
-def plant_from_dict(doc: Any, path: str = "<dict>", tables: StaticTables | None = None,
-                    amplitude: float | None = None) -> ControlPlant:
-    """Build a :class:`ControlPlant` from a fit document (see the module docstring).
+@dataclass
+class _Read:
+    """What the parts of a fit document give, merged (later parts override earlier ones)."""
 
-    Parameters
-    ----------
-    doc : mapping
-        The parsed JSON.
-    path : str
-        Its name, for error messages.
-    tables : StaticTables, optional
-        Static tables; they also supply whatever of Table 2 the document lacks
-        (derivatives and describing-function gains at ``C_mu0`` and ``amplitude``).
-    amplitude : float, optional
-        Describing-function amplitude [-]; default the document's
-        (``extra.blowing.amplitude``) or 0.01.
-
-    Raises
-    ------
-    BadFitFile
-        Malformed or physically impossible content (names the field).
-    """
-    values: dict[str, float] = {}
-    sigma: dict[str, float] = {}
-    fixed: set[str] = set()
-    blocks: list[tuple[list[str], np.ndarray]] = []
+    values: dict[str, float] = field(default_factory=dict)
+    sigma: dict[str, float] = field(default_factory=dict)
+    fixed: set[str] = field(default_factory=set)
+    blocks: list[tuple[list[str], np.ndarray]] = field(default_factory=list)
     relay: dict[str, RelayBlowing] | None = None
-    doc_tables: StaticTables | None = None
-    amp = amplitude
-    known = set(ModelParams.names()) | set(BLOWING_NAMES) | {"phi_E", "gamma_E"}
-    undetermined: list[str] = []
+    tables: StaticTables | None = None
+    amplitude: float | None = None
+    undetermined: list[str] = field(default_factory=list)
+
+
+_KNOWN = frozenset(ModelParams.names()) | frozenset(BLOWING_NAMES) | {"phi_E", "gamma_E"}
+
+
+def _read_parameters(rd: _Read, pars: Any, pre: str, path: str) -> None:
+    """The ``parameters`` object of one part: plain numbers or ``{value, stderr, fixed}``."""
+    if not isinstance(pars, Mapping):
+        raise BadFitFile(path, f"{pre}parameters", "expected an object of name -> value")
+    for name, v in pars.items():
+        where = f"{pre}parameters.{name}"
+        if name not in _KNOWN:
+            continue
+        if not isinstance(v, Mapping):
+            rd.values[name] = _number(v, path, where)
+            rd.sigma.pop(name, None)
+            continue
+        if "value" not in v:
+            raise BadFitFile(path, where, "missing 'value'")
+        if v["value"] is None:  # a fit that could not determine it (NaN on output)
+            rd.undetermined.append(f"{pre}{name}")
+            continue
+        rd.values[name] = _number(v["value"], path, where + ".value")
+        se = v.get("stderr")
+        if se is not None:
+            s = _number(se, path, where + ".stderr")
+            if s < 0:
+                raise BadFitFile(path, where + ".stderr", "negative")
+            rd.sigma[name] = s
+        else:
+            rd.sigma.pop(name, None)
+        if v.get("fixed"):
+            rd.fixed.add(name)
+        else:
+            rd.fixed.discard(name)
+
+
+def _read_correlation(rd: _Read, corr: Any, pre: str, path: str) -> None:
+    """A ``correlation`` block ``{names, matrix}`` of one part."""
+    if not isinstance(corr, Mapping) or "names" not in corr or "matrix" not in corr:
+        raise BadFitFile(path, f"{pre}correlation", "expected {names, matrix}")
+    names = [str(n) for n in corr["names"]]
+    try:
+        R = np.asarray(corr["matrix"], dtype=float)
+    except (TypeError, ValueError):
+        raise BadFitFile(path, f"{pre}correlation.matrix", "not a numeric matrix") from None
+    if R.shape != (len(names), len(names)) or not np.all(np.isfinite(R)):
+        raise BadFitFile(path, f"{pre}correlation.matrix",
+                         f"expected a finite {len(names)} x {len(names)} matrix, got shape {R.shape}")
+    rd.blocks.append((names, R))
+
+
+def _read_extra(rd: _Read, extra: Mapping[str, Any], pre: str, path: str) -> None:
+    """The relay split, its amplitude and the static tables of a part's ``extra``."""
+    bl = extra.get("blowing")
+    if isinstance(bl, Mapping):
+        try:
+            r = {c: RelayBlowing(float(bl[c]["D"]), float(bl[c]["m"])) for c in ("M_phi", "M_gamma")}
+            if all(math.isfinite(x.D) and math.isfinite(x.m) for x in r.values()):
+                rd.relay = r
+        except (KeyError, TypeError, ValueError):
+            pass
+        if rd.amplitude is None and isinstance(bl.get("amplitude"), (int, float)):
+            rd.amplitude = float(bl["amplitude"])
+    if isinstance(extra.get("tables"), Mapping):
+        try:
+            rd.tables = StaticTables.from_dict(extra["tables"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise BadFitFile(path, f"{pre}extra.tables", str(e)) from None
+
+
+def _read(doc: Any, path: str, amplitude: float | None) -> _Read:
+    """Every part of the document, lowest precedence first."""
+    rd = _Read(amplitude=amplitude)
     for key, part in _parts(doc, path):
         pre = f"{key}." if key else ""
-        pars = part.get("parameters")
-        if not isinstance(pars, Mapping):
-            raise BadFitFile(path, f"{pre}parameters", "expected an object of name -> value")
-        for name, v in pars.items():
-            where = f"{pre}parameters.{name}"
-            if name not in known:
-                continue
-            if isinstance(v, Mapping):
-                if "value" not in v:
-                    raise BadFitFile(path, where, "missing 'value'")
-                if v["value"] is None:  # a fit that could not determine it (NaN on output)
-                    undetermined.append(f"{pre}{name}")
-                    continue
-                values[name] = _number(v["value"], path, where + ".value")
-                se = v.get("stderr")
-                if se is not None:
-                    s = _number(se, path, where + ".stderr")
-                    if s < 0:
-                        raise BadFitFile(path, where + ".stderr", "negative")
-                    sigma[name] = s
-                else:
-                    sigma.pop(name, None)
-                if v.get("fixed"):
-                    fixed.add(name)
-                else:
-                    fixed.discard(name)
-            else:
-                values[name] = _number(v, path, where)
-                sigma.pop(name, None)
-        corr = part.get("correlation")
-        if corr:
-            if not isinstance(corr, Mapping) or "names" not in corr or "matrix" not in corr:
-                raise BadFitFile(path, f"{pre}correlation", "expected {names, matrix}")
-            names = [str(n) for n in corr["names"]]
-            try:
-                R = np.asarray(corr["matrix"], dtype=float)
-            except (TypeError, ValueError):
-                raise BadFitFile(path, f"{pre}correlation.matrix", "not a numeric matrix") from None
-            if R.shape != (len(names), len(names)) or not np.all(np.isfinite(R)):
-                raise BadFitFile(path, f"{pre}correlation.matrix",
-                                 f"expected a finite {len(names)} x {len(names)} matrix, got shape {R.shape}")
-            blocks.append((names, R))
-        extra = part.get("extra")
-        if isinstance(extra, Mapping):
-            bl = extra.get("blowing")
-            if isinstance(bl, Mapping):
-                try:
-                    r = {c: RelayBlowing(float(bl[c]["D"]), float(bl[c]["m"])) for c in ("M_phi", "M_gamma")}
-                    if all(math.isfinite(x.D) and math.isfinite(x.m) for x in r.values()):
-                        relay = r
-                except (KeyError, TypeError, ValueError):
-                    pass
-                if amp is None and isinstance(bl.get("amplitude"), (int, float)):
-                    amp = float(bl["amplitude"])
-            if isinstance(extra.get("tables"), Mapping):
-                try:
-                    doc_tables = StaticTables.from_dict(extra["tables"])
-                except (KeyError, TypeError, ValueError) as e:
-                    raise BadFitFile(path, f"{pre}extra.tables", str(e)) from None
-    if not values:
+        _read_parameters(rd, part.get("parameters"), pre, path)
+        if part.get("correlation"):
+            _read_correlation(rd, part["correlation"], pre, path)
+        if isinstance(part.get("extra"), Mapping):
+            _read_extra(rd, part["extra"], pre, path)
+    if not rd.values:
         raise BadFitFile(path, "parameters", "no model.md parameter found")
-    amp = 0.01 if amp is None else amp
-    if not amp > 0:
-        raise BadFitFile(path, "extra.blowing.amplitude", "must be > 0")
-    tab = tables if tables is not None else doc_tables
-    warn: list[str] = []
-    if undetermined:
-        warn.append("not determined by the fit (null), treated as missing: " + ", ".join(undetermined))
+    return rd
 
-    defaulted = [n for n in ModelParams.names() if n not in values and n not in ("phi_limit", "gamma_limit")]
+
+def _model_params(values: Mapping[str, float], path: str) -> ModelParams:
+    """Table 1 with the document's values, checked for a physical model."""
     try:
         params = PAPER_TABLE1.replace(**{n: values[n] for n in ModelParams.names() if n in values})
     except (KeyError, ValueError) as e:
@@ -351,7 +348,15 @@ def plant_from_dict(doc: Any, path: str = "<dict>", tables: StaticTables | None 
         raise BadFitFile(path, "parameters.C_pdd", "I_Mx - C_pdd must be > 0 (roll apparent inertia)")
     if not params.I_Mz - params.D_gdd > 0:
         raise BadFitFile(path, "parameters.D_gdd", "I_Mz - D_gdd must be > 0 (gamma apparent inertia)")
+    return params
 
+
+def _linear_part(values: Mapping[str, float], params: ModelParams, tab: StaticTables | None, amp: float,
+                 path: str, warn: list[str]) -> tuple[dict[str, float], list[str], float | None, float | None]:
+    """Table 2 values and the equilibrium: the document's, else from the tables.
+
+    Returns the values found, the names still missing, phi_E and gamma_E (None: unknown).
+    """
     phi_E = values.get("phi_E")
     gamma_E = values.get("gamma_E")
     lin_vals = {n: values[n] for n in BLOWING_NAMES if n in values}
@@ -375,32 +380,76 @@ def plant_from_dict(doc: Any, path: str = "<dict>", tables: StaticTables | None 
         except ValueError as e:
             raise BadFitFile(path, "tables", f"no equilibrium: {e}") from None
         warn.append("equilibrium from the static tables")
+    return lin_vals, missing, phi_E, gamma_E
+
+
+def _covariance(rd: _Read) -> tuple[list[str], np.ndarray | None]:
+    """The uncertain parameters (a sigma > 0, not fixed) and their covariance.
+
+    Correlation blocks apply where given, independence otherwise; a correlation matrix
+    rounded on output may be slightly indefinite, so negative eigenvalues are clipped.
+    """
+    sigma = rd.sigma
+    uncertain = [n for n in list(ModelParams.names()) + list(BLOWING_NAMES)
+                 if n in sigma and sigma[n] > 0 and n not in rd.fixed]
+    cov = np.diag([sigma[n] ** 2 for n in uncertain]) if uncertain else None
+    if cov is not None:
+        idx = {n: i for i, n in enumerate(uncertain)}
+        for names, R in rd.blocks:
+            for a, na in enumerate(names):
+                for b, nb in enumerate(names):
+                    if a != b and na in idx and nb in idx:
+                        cov[idx[na], idx[nb]] = R[a, b] * sigma[na] * sigma[nb]
+        w, V = np.linalg.eigh(cov)
+        if w.min() < 0:
+            cov = (V * np.clip(w, 0, None)) @ V.T
+    return uncertain, cov
+
+
+def plant_from_dict(doc: Any, path: str = "<dict>", tables: StaticTables | None = None,
+                    amplitude: float | None = None) -> ControlPlant:
+    """Build a :class:`ControlPlant` from a fit document (see the module docstring).
+
+    Parameters
+    ----------
+    doc : mapping
+        The parsed JSON.
+    path : str
+        Its name, for error messages.
+    tables : StaticTables, optional
+        Static tables; they also supply whatever of Table 2 the document lacks
+        (derivatives and describing-function gains at ``C_mu0`` and ``amplitude``).
+    amplitude : float, optional
+        Describing-function amplitude [-]; default the document's
+        (``extra.blowing.amplitude``) or 0.01.
+
+    Raises
+    ------
+    BadFitFile
+        Malformed or physically impossible content (names the field).
+    """
+    rd = _read(doc, path, amplitude)
+    amp = 0.01 if rd.amplitude is None else rd.amplitude
+    if not amp > 0:
+        raise BadFitFile(path, "extra.blowing.amplitude", "must be > 0")
+    tab = tables if tables is not None else rd.tables
+    warn: list[str] = []
+    if rd.undetermined:
+        warn.append("not determined by the fit (null), treated as missing: " + ", ".join(rd.undetermined))
+    defaulted = [n for n in ModelParams.names() if n not in rd.values and n not in ("phi_limit", "gamma_limit")]
+    params = _model_params(rd.values, path)
+    lin_vals, missing, phi_E, gamma_E = _linear_part(rd.values, params, tab, amp, path, warn)
     defaulted += missing
     blowing = LinearBlowing(**{**PAPER_TABLE2.to_dict(), **lin_vals})
     if not 0 <= blowing.C_mu0 < 0.1:
         raise BadFitFile(path, "parameters.C_mu0", f"expected 0 <= C_mu0 < 0.1, got {blowing.C_mu0:g}")
     if defaulted:
         warn.append("taken from the paper's Tables 1 and 2: " + ", ".join(defaulted))
-
-    # covariance: correlation blocks where given, independent otherwise
-    uncertain = [n for n in list(ModelParams.names()) + list(BLOWING_NAMES)
-                 if n in sigma and sigma[n] > 0 and n not in fixed]
-    cov = np.diag([sigma[n] ** 2 for n in uncertain]) if uncertain else None
-    if cov is not None:
-        idx = {n: i for i, n in enumerate(uncertain)}
-        for names, R in blocks:
-            for a, na in enumerate(names):
-                for b, nb in enumerate(names):
-                    if a != b and na in idx and nb in idx:
-                        cov[idx[na], idx[nb]] = R[a, b] * sigma[na] * sigma[nb]
-        # a correlation matrix rounded on output may be slightly indefinite: clip
-        w, V = np.linalg.eigh(cov)
-        if w.min() < 0:
-            cov = (V * np.clip(w, 0, None)) @ V.T
+    uncertain, cov = _covariance(rd)
     return ControlPlant(
         params=params, blowing=blowing,
         phi_E=0.0 if phi_E is None else float(phi_E), gamma_E=0.0 if gamma_E is None else float(gamma_E),
-        amplitude=amp, tables=tab, relay=relay, sigma={n: sigma[n] for n in sigma},
+        amplitude=amp, tables=tab, relay=rd.relay, sigma=dict(rd.sigma),
         cov_names=tuple(uncertain), cov=cov, defaulted=tuple(defaulted), source=path,
         warnings=tuple(warn),
     )

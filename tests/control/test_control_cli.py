@@ -9,6 +9,8 @@ import pytest
 from typer.testing import CliRunner
 
 from ftbsysid.cli import app
+from ftbsysid.control.lqr import LQR, LQRWeights
+from ftbsysid.control.plant import plant_from_dict
 from ftbsysid.datasets import BadSpec, CampaignSpec, load_truth
 
 runner = CliRunner()
@@ -46,15 +48,25 @@ def test_control_command_json_and_report(paper_doc: dict, tmp_path) -> None:
 def test_control_command_weights_change_the_gain(paper_doc: dict, tmp_path) -> None:
     fit = tmp_path / "paper.json"
     fit.write_text(json.dumps(paper_doc))
-    ks = []
+    A, B = plant_from_dict(paper_doc).matrices()
+    docs = []
     for w in ("dC_mu=2500", "dC_mu=250000"):
         out = tmp_path / f"{w}.json"
         r = runner.invoke(app, ["control", str(fit), "--weights", w, "--json", str(out), "-q", "--draws", "0",
                                 "--duration", "1"])
-        assert r.exit_code in (0, 1), r.output
-        ks.append(np.asarray(json.loads(out.read_text())["K"]))
-    # a costlier blowing gives a smaller gain (bounded below: the loop must stay stabilised)
+        assert r.exit_code == 0, r.output             # both designs stabilise the sampled loop
+        doc = json.loads(out.read_text())
+        lqr = doc["gains"]["lqr"]
+        assert lqr["weights"]["dC_mu"] == float(w.split("=")[1]) and lqr["sampled_stable"]
+        # the gain is the one these weights define on the document's linear model
+        np.testing.assert_allclose(doc["K"], LQR(LQRWeights.parse(w)).fit(A, B).K, rtol=1e-12, atol=0)
+        docs.append(doc)
+    ks = [np.asarray(d["K"]) for d in docs]
+    pred = [d["gains"]["lqr"]["prediction"] for d in docs]
+    # a costlier blowing gives a smaller gain and less blowing, and the loop still settles
     assert np.linalg.norm(ks[1]) < 0.85 * np.linalg.norm(ks[0])
+    assert pred[1]["peak_cmu"] < 0.5 * pred[0]["peak_cmu"] and pred[1]["mean_abs_cmu"] < pred[0]["mean_abs_cmu"]
+    assert pred[0]["stable"] and pred[1]["stable"]
 
 
 @pytest.mark.parametrize("args, word", [
