@@ -9,14 +9,17 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ftbsysid.reports.sections import Figure, Items, Section, Table, Text
 
+if TYPE_CHECKING:
+    from ftbsysid.control.design import ControlDesign
 
-def _g(x: float, nd: int = 4) -> str:
+
+def _g(x: float | None, nd: int = 4) -> str:
     return f"{x:.{nd}g}" if x is not None and math.isfinite(x) else "-"
 
 
@@ -24,11 +27,7 @@ def _ev(e: complex) -> str:
     return f"{e.real:+.4g}" + (f" {'+-' if e.imag else ''}{abs(e.imag):.4g}j" if abs(e.imag) > 1e-9 else "")
 
 
-def _unique_ev(ev: np.ndarray) -> list[complex]:
-    return [e for e in ev if e.imag >= -1e-12]
-
-
-def closed_loop_figure(design: Any) -> str:
+def closed_loop_figure(design: ControlDesign) -> str:
     """phi, gamma and C_mu against time for each gain (paper Fig. 13)."""
     from ftbsysid.reports.figures import figure, png
 
@@ -50,8 +49,8 @@ def closed_loop_figure(design: Any) -> str:
     return png(fig)
 
 
-def control_sections(design: Any) -> list[Section]:
-    """The report's sections for one design."""
+def control_sections(design: ControlDesign) -> list[Section]:
+    """The report's sections for one design: linear model, gains, robustness, runs, warnings."""
     p = design.plant
     secs = []
     unst = [e for e in design.eig_open if e.real > 0]
@@ -114,8 +113,8 @@ def control_sections(design: Any) -> list[Section]:
     return secs
 
 
-def write_control_report(path: str | Path, design: Any, title: str = "control design") -> Path:
-    """Render and write the report atomically."""
+def write_control_report(path: str | Path, design: ControlDesign, title: str = "control design") -> Path:
+    """Render the report of ``design`` and write it to ``path`` atomically (a reader never sees half a file)."""
     from ftbsysid.reports.html import render_sections, write_html
 
     return write_html(path, render_sections(title, control_sections(design), design.plant.source))

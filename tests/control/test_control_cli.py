@@ -17,6 +17,7 @@ runner = CliRunner()
 FAST = ["--draws", "40", "--nonlinear-draws", "2", "--duration", "2"]
 
 
+@pytest.mark.slow
 def test_control_command_json_and_report(paper_doc: dict, tmp_path) -> None:
     fit = tmp_path / "paper.json"
     fit.write_text(json.dumps(paper_doc))

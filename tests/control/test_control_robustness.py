@@ -30,6 +30,7 @@ def _only(doc: dict, name: str, sigma: float) -> dict:
     return doc
 
 
+@pytest.mark.slow
 def test_fraction_stable_matches_the_exact_probability(paper_doc: dict) -> None:
     plant = plant_from_dict(_only(paper_doc, "tau_phi", 0.06))
     assert plant.cov_names == ("tau_phi",)
@@ -61,6 +62,7 @@ def test_fraction_stable_matches_the_exact_probability(paper_doc: dict) -> None:
     assert res.ci95[0] < res.fraction_stable < res.ci95[1]
 
 
+@pytest.mark.slow
 def test_robustness_of_the_paper_tables(paper_doc: dict) -> None:
     """Table 1's sigmas (some of 80 %) leave most but not all draws stable; without any
     sigma there is nothing to draw; the nonlinear re-evaluation runs and agrees in the

@@ -43,6 +43,7 @@ def test_free_runs_diverge_to_a_stop(small_campaign):
             assert reached
 
 
+@pytest.mark.slow
 def test_seed_reproducible(tmp_path, small_plan):
     spec = CampaignSpec.from_dict(small_plan)
     a = make_campaign(tmp_path / "a", seed=5, spec=spec, truth_series=False)
@@ -134,11 +135,12 @@ def test_truth_tables_that_stop_at_the_sweeps_let_a_bend_act_beyond_them(tmp_pat
         CampaignSpec.from_dict({"aero": {"table_gamma_max": 0.01}})
 
 
+@pytest.mark.slow
 def test_a_stop_after_the_logs_ended_is_not_logged(tmp_path):
-    """The bench's cancellation_delay campaign of seed 0 (``gap.bench``) has a free run
-    (run_0012) whose motion reaches the stop 9 ms after the daq's last sample (the
-    physics is simulated 50 ms beyond the logs): the run file must not hold that event
-    (the reader warned of an event outside the data), while truth.json keeps it."""
+    """A free run whose motion reaches the stop after the daq's last sample (the physics
+    is simulated a margin beyond the logs; the bench's cancellation_delay campaign of seed
+    0 has one): the run file must not hold that event, since the reader would warn of an
+    event outside the data, while truth.json keeps it."""
     import warnings
 
     import ftbsysid

@@ -47,7 +47,8 @@ CHANGED = {
 }
 
 
-@pytest.fixture(scope="module", params=[3, 4, 5])
+@pytest.fixture(scope="module",
+                params=[3, pytest.param(4, marks=pytest.mark.slow), pytest.param(5, marks=pytest.mark.slow)])
 def roundtrip(request, tmp_path_factory, small_plan):
     out = tmp_path_factory.mktemp(f"rt{request.param}")
     make_campaign(out, seed=request.param, spec=CampaignSpec.from_dict(small_plan).updated(CHANGED))
