@@ -87,6 +87,7 @@ class ClosedLoopSettings:
             raise ValueError("C_mu0 must be in [0, cmu_max)")
 
     def to_dict(self) -> dict[str, Any]:
+        """Every setting by name, JSON-safe."""
         return jsonable(dict(vars(self)))
 
 
@@ -236,6 +237,7 @@ class ClosedLoopPredictor:
         self.settings = settings or ClosedLoopSettings()
 
     def estimator(self, params: ModelParams, blowing: Any) -> EstimatorMatrices:
+        """The paper's estimator at the settings' rate and tau_f for the model ``params, blowing``."""
         s = self.settings
         return PaperEstimator(s.rate_hz, s.tau_f).fit(params, blowing)
 
@@ -393,6 +395,7 @@ class RunComparison(ControlResult):
                 ("settled measured, predicted", f"{self.settled[0]}, {self.settled[1]}")]
 
     def to_dict(self) -> dict[str, Any]:
+        """Every field by name, JSON-safe."""
         return jsonable(dict(vars(self)))
 
 

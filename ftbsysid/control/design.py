@@ -74,6 +74,7 @@ class GainEvaluation(ControlResult):
                 *(() if self.robustness is None else ((f"robustness: {k}", v) for k, v in self.robustness.rows()))]
 
     def to_dict(self) -> dict[str, Any]:
+        """The gain's document (``LQRResult.to_dict``) with the sampled loop, prediction, robustness and runs."""
         d = self.lqr.to_dict()
         d["eigenvalues_sampled"] = [[float(e.real), float(e.imag)] for e in self.sampled_eigenvalues]
         d["sampled_stable"] = self.sampled_stable
@@ -113,6 +114,7 @@ class ControlDesign(ControlResult):
     warnings: tuple[str, ...] = field(default_factory=tuple)
 
     def to_dict(self) -> dict[str, Any]:
+        """The ``ftbsysid control --json`` document (schema ``ftbsysid.control/1``)."""
         return jsonable({
             "schema": SCHEMA,
             "state": list(LIN_STATE_NAMES),

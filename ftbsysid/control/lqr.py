@@ -54,6 +54,7 @@ class Margins:
     delay_margin: float
 
     def to_dict(self) -> dict[str, Any]:
+        """The margins by name with their units (``crossover_rad_s``, ``delay_margin_s``), JSON-safe."""
         return jsonable({"gain_low": self.gain_low, "gain_high": self.gain_high,
                          "phase_margin_deg": self.phase_margin_deg, "crossover_rad_s": self.crossover,
                          "delay_margin_s": self.delay_margin})
@@ -195,6 +196,8 @@ class LQRResult(ControlResult):
                 ("delay margin [s]", fmt(m.delay_margin, 3))]
 
     def to_dict(self) -> dict[str, Any]:
+        """Gain, weights, open and closed-loop eigenvalues ([re, im] [1/s]) and margins."""
+
         def ev(e: np.ndarray) -> list[list[float]]:
             return [[float(x.real), float(x.imag)] for x in e]
 
@@ -229,6 +232,11 @@ class LQR:
     ----------
     weights : LQRWeights or mapping, optional
         Default :class:`LQRWeights`.
+
+    Attributes
+    ----------
+    result_ : LQRResult
+        The last design, set by :meth:`fit`.
     """
 
     def __init__(self, weights: LQRWeights | Mapping[str, float] | None = None) -> None:
@@ -254,4 +262,5 @@ class LQR:
             When the pair is not stabilisable (no stabilising solution).
         """
         K, P = lqr_gain(A, B, self.weights)
-        return gain_result(A, B, K, label="lqr", P=P, weights=self.weights)
+        self.result_ = gain_result(A, B, K, label="lqr", P=P, weights=self.weights)
+        return self.result_

@@ -32,10 +32,14 @@ class ControlResult:
     ``rows()`` (the summary table as (quantity, value text) pairs).
     """
 
-    title: str = "control result"
+    @property
+    def title(self) -> str:
+        """The heading of the report (which result, of which gain)."""
+        return "control result"
 
-    def to_dict(self) -> dict[str, Any]:  # pragma: no cover - every subclass defines it
-        raise NotImplementedError
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe content of the result."""
+        raise NotImplementedError  # pragma: no cover - every subclass defines it
 
     def rows(self) -> list[tuple[str, str]]:
         """The summary table: (quantity with its unit, value as text)."""

@@ -78,6 +78,7 @@ class RobustnessResult(ControlResult):
                 ("nonlinear stable [%]", f"{fmt(100 * self.fraction_stable_nonlinear, 3)} of {self.n_nonlinear}")]
 
     def to_dict(self) -> dict[str, Any]:
+        """Every field by name, JSON-safe (NaN as null)."""
         return jsonable(dict(vars(self)))
 
 
@@ -108,6 +109,11 @@ class Robustness:
         Seed of ``numpy.random.default_rng``.
     n_nonlinear : int
         How many of the draws are also run through the nonlinear closed loop.
+
+    Attributes
+    ----------
+    result_ : RobustnessResult
+        The last evaluation, set by :meth:`fit`.
     """
 
     def __init__(self, n_draws: int = 1000, seed: int = 0, n_nonlinear: int = 0) -> None:
@@ -139,7 +145,8 @@ class Robustness:
         names = plant.cov_names
         nan = float("nan")
         if not names or plant.cov is None:
-            return RobustnessResult(label, (), 0, 0, nan, (nan, nan), (nan, nan, nan), 0, nan)
+            self.result_ = RobustnessResult(label, (), 0, 0, nan, (nan, nan), (nan, nan, nan), 0, nan)
+            return self.result_
         rng = np.random.default_rng(self.seed)
         mean = np.array([float(getattr(plant.blowing if n in BLOWING_NAMES else plant.params, n)) for n in names])
         draws = rng.multivariate_normal(mean, plant.cov, size=self.n_draws, method="eigh")
@@ -169,9 +176,10 @@ class Robustness:
                 nl_stable += res.stable
         n_valid = len(radii)
         q = np.percentile(radii, [5, 50, 95]) if radii else np.full(3, nan)
-        return RobustnessResult(
+        self.result_ = RobustnessResult(
             label=label, varied=tuple(names), n_draws=self.n_draws, n_valid=n_valid,
             fraction_stable=n_stable / n_valid if n_valid else nan, ci95=wilson(n_stable, n_valid),
             spectral_radius=(float(q[0]), float(q[1]), float(q[2])), n_nonlinear=nl_done,
             fraction_stable_nonlinear=nl_stable / nl_done if nl_done else nan,
         )
+        return self.result_

@@ -177,9 +177,11 @@ class AeroTruth:
 
     # -- (de)serialisation ----------------------------------------------------------
     def to_dict(self) -> dict[str, float]:
+        """Every shape parameter by name [SI, rad]."""
         return {k: float(v) for k, v in asdict(self).items()}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "AeroTruth":
+        """From ``to_dict`` output; unknown keys are ignored, missing ones take the defaults."""
         known = {f.name for f in fields(cls)}
         return cls(**{k: float(v) for k, v in d.items() if k in known})

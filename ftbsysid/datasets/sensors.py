@@ -33,9 +33,11 @@ class Clock:
     rate: float
 
     def to_acq(self, t: np.ndarray) -> np.ndarray:
+        """This computer's times ``t`` [s] on the acquisition clock [s]."""
         return self.offset + (1.0 + 1e-6 * self.drift_ppm) * t
 
     def from_acq(self, t_acq: np.ndarray | float) -> np.ndarray:
+        """Acquisition-clock times [s] on this computer's clock [s] (the inverse of ``to_acq``)."""
         return (np.asarray(t_acq) - self.offset) / (1.0 + 1e-6 * self.drift_ppm)
 
     def sample_times(self, t0_acq: float, t1_acq: float, rng: np.random.Generator) -> np.ndarray:

@@ -235,6 +235,7 @@ class CampaignSpec:
     effects: Effects = field(default_factory=Effects)
 
     def to_dict(self) -> dict[str, Any]:
+        """JSON-safe sections (model, aero, rig, sensors, plan, effects), read back by ``from_dict``."""
         return {
             "model": self.model.to_dict(),
             "aero": self.aero.to_dict(),
@@ -274,6 +275,7 @@ class CampaignSpec:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "CampaignSpec":
+        """The defaults updated with the sections of ``d`` (see ``updated``)."""
         return cls().updated(d, source="spec")
 
 

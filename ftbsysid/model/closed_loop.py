@@ -121,6 +121,7 @@ class LQRWeights:
         return np.diag([self.phi_d, self.gamma_d, self.phi, self.gamma, 0.0, 0.0, 0.0, 0.0])
 
     def to_dict(self) -> dict[str, float]:
+        """The weights by name (``WEIGHT_NAMES``)."""
         return {n: float(getattr(self, n)) for n in WEIGHT_NAMES}
 
 
@@ -228,6 +229,11 @@ class PaperEstimator:
         Controller sample rate [Hz].
     tau_f : float
         Time constant of the filtered derivative [s] (0 gives the plain backward difference).
+
+    Attributes
+    ----------
+    result_ : EstimatorMatrices
+        The last estimator, set by :meth:`fit`.
     """
 
     def __init__(self, rate_hz: float = 200.0, tau_f: float = TAU_F) -> None:
@@ -239,6 +245,7 @@ class PaperEstimator:
         self.tau_f = float(tau_f)
 
     def to_dict(self) -> dict[str, Any]:
+        """The estimator's kind and settings."""
         return {"kind": "paper", "rate_hz": self.rate_hz, "tau_f": self.tau_f}
 
     def fit(self, params: ModelParams, blowing: LinearBlowing) -> EstimatorMatrices:
@@ -277,7 +284,8 @@ class PaperEstimator:
         F[5, 5], Gu[5] = en, (1.0 - en) * b.D_B
         for i in range(4):
             H[4 + i, 2 + i] = 1.0
-        return EstimatorMatrices(F=F, Gy=Gy, Gu=Gu, H=H, Dy=Dy, dt=dt)
+        self.result_ = EstimatorMatrices(F=F, Gy=Gy, Gu=Gu, H=H, Dy=Dy, dt=dt)
+        return self.result_
 
 
 # ------------------------------------------------------------------------ the stepper

@@ -42,7 +42,9 @@ def test_fmt() -> None:
 def test_lqr_and_prediction_results_share_one_table(paper_doc: dict) -> None:
     plant = plant_from_dict(paper_doc)
     A, B = plant.matrices()
-    lq = LQR().fit(A, B)
+    design = LQR()
+    lq = design.fit(A, B)
+    assert design.result_ is lq
     _same_table(lq)
     assert ("K gamma", fmt(lq.K[3], 5)) in lq.rows()
     assert json.loads(lq.to_json())["K"] == pytest.approx(list(lq.K), rel=1e-15)
@@ -66,6 +68,8 @@ def test_robustness_and_design_results_share_one_table(paper_doc: dict, tmp_path
     d = design_controller(plant, settings=ClosedLoopSettings(duration=1.0), robustness=Robustness(20, seed=1))
     rob = d.gains["lqr"].robustness
     _same_table(rob)
+    mc = Robustness(20, seed=1)
+    assert mc.fit(plant, d.gains["lqr"].lqr.K) is mc.result_ and mc.result_.to_dict() == rob.to_dict()
     assert ("draws (valid)", f"20 ({rob.n_valid})") in rob.rows()
     for g in d.gains.values():
         _same_table(g)
