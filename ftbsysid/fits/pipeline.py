@@ -29,7 +29,7 @@ class Identification:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "static": self.static.to_result().to_dict(),
+            "static": self.static.result.to_dict(),
             "step": self.step.to_dict() if self.step else None,
             "free": self.free.to_dict() if self.free else None,
         }

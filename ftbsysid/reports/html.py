@@ -63,7 +63,7 @@ def _subtitle(runs: Sequence[Any], prov: Provenance) -> str:
 
 
 def _step_summary(step: Any) -> tuple[str, list[str]]:
-    r = step.to_fit_result()
+    r = step.result
     taus = [f"{n} = {1e3 * e.value:.1f} +- {1e3 * (e.stderr or 0):.1f} ms" for n, e in r.parameters.items()
             if n.startswith(("tau_", "T_d"))]
     return (f"blowing lags from {r.fit.n_runs} step run(s) ({', '.join(taus)})", list(r.fit.warnings))
@@ -152,7 +152,7 @@ def render_step_report(step: Any, runs: Sequence[Any], *, title: str = "step fit
         The step runs fitted (their measured increments are drawn).
     """
     w, warns = _step_summary(step)
-    r = step.to_fit_result()
+    r = step.result
     secs: list[Section | None] = [
         summary_section([w], None, None, warns),
         step_section(step, runs),

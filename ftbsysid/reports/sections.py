@@ -162,7 +162,7 @@ def correlation_section(result: FitResult, title: str, id: str, max_params: int 
 
 def static_section(db: Any) -> Section:
     """Static derivatives, blowing gains and the static curves (paper Figs. 5 to 8, Table 2)."""
-    res = db.to_result()
+    res = db.result
     blocks: list[Any] = [parameter_table(res, paper="Table 2")]
     try:
         blocks.append(Figure("static", figures.static_figure(db), "static moments against phi, gamma and C_mu",
@@ -178,7 +178,7 @@ def step_section(step: Any, runs: Sequence[Any]) -> Section:
     """Blowing lags: joint estimates, per-run table, step responses (paper Fig. 10)."""
     from ftbsysid.fits.step import CHANNEL_LAG, fitted_curves
 
-    r = step.to_fit_result()
+    r = step.result
     names = [n for n in r.parameters if n.startswith(("tau_", "T_d"))]
     blocks: list[Any] = [parameter_table(r, names)]
     ex = r.extra

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from ftbsysid.fits._gp import fit_gp, modes_from_cov
+from ftbsysid.fits.gp import fit_gp, modes_from_cov
 from ftbsysid.fits.result import Provenance
 
 DEG = math.pi / 180.0
@@ -79,6 +79,7 @@ def test_gp_calibrated_and_consistent():
 # ----------------------------------------------------------------------------- tables
 
 
+@pytest.mark.slow
 def test_tables_match_truth_within_sigma(built):
     _, truth, db = built
     t = db.tables
@@ -97,6 +98,7 @@ def test_tables_match_truth_within_sigma(built):
     assert abs(float(m1)) < 5 * float(np.max(db.node_std["M_phi"][:, :, k0]))
 
 
+@pytest.mark.slow
 def test_modes_reproduce_node_variance(built):
     _, _, db = built
     k0 = int(np.flatnonzero(db.tables.cmu == 0.0)[0])
@@ -121,6 +123,7 @@ def test_modes_reproduce_node_variance(built):
     np.testing.assert_array_equal(db.perturbed(z).M_phi, db.tables.M_phi)
 
 
+@pytest.mark.slow
 def test_equilibrium_and_derivatives(built):
     _, truth, db = built
     eq = db.equilibrium
@@ -134,6 +137,7 @@ def test_equilibrium_and_derivatives(built):
             assert abs(d["value"] - lin[n]) < 3 * d["sigma"] + 1e-4, (src, n, d, lin[n])
 
 
+@pytest.mark.slow
 def test_blowing_gains(built):
     _, truth, db = built
     lin = truth.derived["linear"]
@@ -144,6 +148,7 @@ def test_blowing_gains(built):
         assert abs(b["N_table"] - lin[name]) < 3 * b["N_table_sigma"] + 0.02 * abs(lin[name])
 
 
+@pytest.mark.slow
 def test_coverage(built):
     camp, _, db = built
     assert bool(db.covers(0.0, 0.0, 0.0))
@@ -159,6 +164,7 @@ def test_coverage(built):
         assert r["max_excursion_deg"] >= 0.0
 
 
+@pytest.mark.slow
 def test_result_and_round_trip(built, tmp_path):
     from ftbsysid.fits.static import load_static_database
 
@@ -171,6 +177,11 @@ def test_result_and_round_trip(built, tmp_path):
     assert doc["parameters"]["C_mu0"]["fixed"] is True
     assert set(doc["fit"]["rms"]) == {"M_phi", "M_gamma"}
     assert "report" not in doc and "static database" in db.report()
+    # the one result surface: the document without options is ``result``
+    assert db.result is db.result and db.to_dict() == db.result.to_dict()
+    assert db.result.parameters.keys() == res.parameters.keys()
+    assert db.stderr["phi_E"] == db.equilibrium["sigma_phi"]
+    assert db.value("D_B") == db.blowing["D_B"] and db.warnings == db.result.fit.warnings
     p = db.save_hdf5(tmp_path / "static.h5")
     db2 = load_static_database(p)
     np.testing.assert_array_equal(db2.tables.M_gamma, db.tables.M_gamma)
@@ -182,7 +193,7 @@ def test_result_and_round_trip(built, tmp_path):
     assert db2.blowing["D_B"] == db.blowing["D_B"]
     assert len(db2.holds) == len(db.holds)
     assert bool(db2.covers(0.0, 0.0)) and not bool(db2.covers(60 * DEG, 0.0))
-    assert db2.to_result().to_json()
+    assert db2.result.to_json() == db2.to_json()
 
 
 def test_sparse_grid_gives_larger_sigma_off_axis(tmp_path):
@@ -208,6 +219,7 @@ def test_sparse_grid_gives_larger_sigma_off_axis(tmp_path):
     assert not bool(db.covers(0.0, 25 * DEG))
 
 
+@pytest.mark.slow
 def test_region_modes_complete_where_the_runs_go(built, tmp_path):
     """Modes restricted to a region (what the free fit refines): inside it they carry the
     no-blowing posterior variance of the nodes (the node std is the GP's own, so the sum
@@ -237,22 +249,20 @@ def test_region_modes_complete_where_the_runs_go(built, tmp_path):
         np.testing.assert_allclose(a.delta, b.delta, atol=1e-12 * max(1e-300, np.abs(a.delta).max()))
 
 
+@pytest.mark.slow
 def test_hold_standard_errors_include_the_tare(built):
     """Each static hold mean minus the true static moment, over its standard error.
 
     The weight tare subtracted from a static hold is interpolated between wind_off hold
-    means, whose noise is about as large as the static hold's own: without it in the SE
-    the spread of z was 1.43 (M_phi) and 1.71 (M_gamma) on synthetic campaigns (1.04
-    and 1.05 with noise-free wind_off runs). With it, z must have a spread near 1: the
-    band 0.75 to 1.3 holds for honest SEs on the ~100 holds here and fails the old ones
-    for M_gamma (and, at 1.43, for M_phi)."""
-    from ftbsysid.fits.static import _collect_holds
+    means, whose noise is about as large as the static hold's own, so it belongs in the
+    SE: then z has a spread near 1 (the band 0.75 to 1.3 on the ~100 holds here), which
+    SEs without the tare's part fail."""
+    from ftbsysid.fits.static import collect_holds
 
     camp, truth, _ = built
-    df, _ = _collect_holds(camp.runs)
+    df, _ = collect_holds(camp.runs)
     tt = truth.tables()
     true = np.array(tt.evaluate(df["phi"].to_numpy(), df["gamma"].to_numpy(), df["cmu"].to_numpy()))
     for i, c in enumerate(("M_phi", "M_gamma")):
         z = (df[c].to_numpy() - true[i]) / df[f"{c}_se"].to_numpy()
-        print(c, f"n {z.size} std z {np.std(z):.2f}")
         assert 0.75 < np.std(z) < 1.3, c

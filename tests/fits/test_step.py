@@ -129,7 +129,13 @@ def test_result_document_and_report(fit_a, camp_a, tmp_path):
     assert row["M_phi"]["twin"]["channel"] == "C_l"
     assert {"std", "chi2", "p_value"} <= set(d["extra"]["spread"]["tau_l"])
     json.dumps(d, allow_nan=False)
-    p = write_json(tmp_path / "step.json", fit_a.to_fit_result())
+    # the one result surface: stderr a dict, lmfit's statistics of the weighted residual
+    assert fit_a.stderr["tau_l"] == fit_a.parameters["tau_l"].stderr > 0
+    assert fit_a.nvarys == 2 + 2 * 2 * len(camp_a[0].step)       # taus, gains, baselines
+    assert fit_a.nfree == d["fit"]["n_data"] - fit_a.nvarys
+    assert 0.8 < fit_a.redchi < 1.25                               # residual at the noise
+    assert all(pr.fit.nvarys == 6 and pr.fit.chisqr > 0 for pr in fit_a.per_run)  # 2 x (tau, K, b)
+    p = write_json(tmp_path / "step.json", fit_a.result)
     back = FitResult.from_dict(json.loads(p.read_text()))
     assert back.value("tau_n") == pytest.approx(fit_a.value("tau_n"))
     text = fit_a.report()
@@ -173,7 +179,9 @@ def test_dead_time_injected_by_shifting_the_data(camp_a):
 
 def test_params_hook_fixes_and_bounds(camp_a):
     runs = camp_a[0].step[:3]
-    res = StepFit(params={"tau_l": 0.05, "tau_n": {"min": 0.0, "max": 0.03}}, per_run=False).fit(runs)
+    est = StepFit(params={"tau_l": 0.05, "tau_n": {"min": 0.0, "max": 0.03}}, per_run=False)
+    res = est.fit(runs)
+    assert est.result_ is res
     assert res.parameters["tau_l"].fixed and res.value("tau_l") == 0.05
     assert res.value("tau_n") <= 0.03 + 1e-12
 

@@ -66,7 +66,7 @@ class Hyper:
 
 @dataclass(frozen=True, eq=False)
 class GP:
-    """A conditioned universal-kriging GP (build with :func:`fit_gp` or :func:`condition`)."""
+    """A conditioned universal-kriging GP (build with :func:`fit_gp`)."""
 
     X: np.ndarray          # (n, d) physical inputs
     y: np.ndarray          # (n,)
@@ -242,16 +242,13 @@ def fit_gp(X: np.ndarray, y: np.ndarray, noise: np.ndarray, *,
     bounds.append((math.log(nmin), math.log(1.0)))
     starts = []
     for l0, s0 in ((0.08, 0.1), (0.25, 0.1), (0.8, 1.0)):
-        for _ in (0,):
-            th = [min(max(math.log(l0), b[0]), b[1]) for b in bounds[:d]]
-            if d > 0:
-                th.append(math.log(s0))
-            th.append(max(math.log(max(1e-3 * float(np.median(nz) if nz.size else 1e-6), nmin)),
-                          bounds[-1][0]))
-            starts.append(np.array(th))
-            if d == 0:
-                break
-        if d == 0:
+        th = [min(max(math.log(l0), b[0]), b[1]) for b in bounds[:d]]
+        if d > 0:
+            th.append(math.log(s0))
+        th.append(max(math.log(max(1e-3 * float(np.median(nz) if nz.size else 1e-6), nmin)),
+                      bounds[-1][0]))
+        starts.append(np.array(th))
+        if d == 0:  # without length scales the starts coincide
             break
     best = None
     for th0 in starts:
