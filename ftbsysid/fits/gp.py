@@ -90,7 +90,7 @@ class GP:
         return matern52(np.asarray(X1, float), np.asarray(X2, float),
                         np.asarray(self.hyper.ls, float), self.hyper.s2)
 
-    def _fact(self):
+    def _fact(self) -> dict:
         c = self._cache
         if "L" not in c:
             n = self.X.shape[0]
@@ -112,7 +112,7 @@ class GP:
         return self._fact()["beta"]
 
     # -- posterior ------------------------------------------------------------------
-    def _cross(self, Xs: np.ndarray):
+    def _cross(self, Xs: np.ndarray) -> tuple[np.ndarray, ...]:
         f = self._fact()
         Xs = _as2d(Xs, self.d)
         Ks = self.kern(self.X, Xs)                      # (n, m)
@@ -126,7 +126,7 @@ class GP:
         Xs = _as2d(Xs, self.d)
         return self.basis(Xs) @ f["beta"] + self.kern(Xs, self.X) @ f["alpha"]
 
-    def predict(self, Xs: np.ndarray, full_cov: bool = False):
+    def predict(self, Xs: np.ndarray, full_cov: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Posterior mean and variance (or covariance) of ``h^T beta + f`` at ``Xs``."""
         f = self._fact()
         Xs, Ks, Hs, V, R = self._cross(Xs)
@@ -215,10 +215,21 @@ def fit_gp(X: np.ndarray, y: np.ndarray, noise: np.ndarray, *,
 
     Parameters
     ----------
-    X : (n, d) inputs (physical units); y : (n,); noise : (n,) variances [y^2].
-    ls_bounds : per dimension (lo, hi) of the length scales [x units]; default
+    X : ndarray
+        (n, d) inputs [x units].
+    y : ndarray
+        (n,) outputs [y units].
+    noise : ndarray
+        (n,) given noise variances [y units^2] (the nugget is added to them).
+    ls_bounds : sequence of (float, float), optional
+        Per dimension (lo, hi) of the length scales [x units]; default
         (span / 50, 20 span).
-    fixed : use these hyperparameters instead of fitting.
+    fixed : Hyper, optional
+        Use these hyperparameters instead of fitting.
+
+    Returns
+    -------
+    GP
     """
     X = np.asarray(X, float).reshape(len(y), -1)
     y = np.asarray(y, float)

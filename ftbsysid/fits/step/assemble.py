@@ -38,6 +38,7 @@ class ResultAssembly:
     p_warn: float
 
     def _estimate(self, g: Mapping[str, Any], name: str, unit: str) -> Estimate:
+        """Parameter ``name`` of the fit ``g`` with its sigmas, or marked tied or fixed."""
         par = g["params"][name]
         if name in g["stderr"]:
             note = ""
@@ -53,7 +54,8 @@ class ResultAssembly:
             return Estimate(float(par.value), None, unit, note=f"tied: {par.expr}")
         return Estimate(float(par.value), None, unit, fixed=True)
 
-    def _twin_gain(self, sd: StepData, lag: str, ch: str, pv: Mapping[str, float]):
+    def _twin_gain(self, sd: StepData, lag: str, ch: str, pv: Mapping[str, float]
+                   ) -> tuple[str, float, float, float] | None:
         """Gain of the twin channel (C_l for M_phi ...) at the fitted lag: linear fit."""
         tw = TWIN[ch]
         if tw not in sd.y:
@@ -67,7 +69,8 @@ class ResultAssembly:
         cr = cramer_rao([A[:, None, :]], [r[:, None]], np.ones(1))
         return tw, float(coef[0]), float(cr.stderr[0]), float(cr.stderr_white[0])
 
-    def _diagnostics(self, data, g, warn: list[str]) -> dict[str, Any]:
+    def _diagnostics(self, data: Sequence[StepData], g: Mapping[str, Any],
+                     warn: list[str]) -> dict[str, Any]:
         """Residual rms vs noise, short-lag whiteness, common transient misfit, per channel."""
         out: dict[str, Any] = {}
         for j, (lag, ch) in enumerate(self._lags()):
@@ -123,7 +126,8 @@ class ResultAssembly:
                             "the transient is not first order (e.g. a faster, higher-order part)")
         return out
 
-    def _lag_estimates(self, g: Mapping[str, Any], lags) -> dict[str, Estimate]:
+    def _lag_estimates(self, g: Mapping[str, Any],
+                       lags: Sequence[tuple[str, str]]) -> dict[str, Estimate]:
         """tau (and dead time) of each channel from one fit's values and sigmas."""
         params = {f"tau_{lag}": self._estimate(g, f"tau_{lag}", "s") for lag, _ in lags}
         if self.delay:
@@ -231,6 +235,7 @@ class ResultAssembly:
         )
 
     def _settings(self) -> dict[str, Any]:
+        """The settings recorded in the document (``extra.settings``)."""
         return dict(delay=self.delay, channels=list(self.channels),
                     window=list(self.window) if self.window is not None else [-0.1, None],
                     timing=self.timing, method=self.method,

@@ -60,7 +60,9 @@ class GroupFitting:
                     best = (sse, float(tau), float(T_d), K, float(y.mean() - K * g.mean()))
         return best[1], best[2], best[3], best[4]
 
-    def _make_params(self, data: Sequence[StepData], init: Mapping[str, float]):
+    def _make_params(self, data: Sequence[StepData], init: Mapping[str, float]) -> Any:
+        """The lmfit parameters of a group (lags, dead times, per-run gains and baselines),
+        with the ``params=`` overrides applied."""
         import lmfit
 
         p = lmfit.Parameters()
@@ -76,7 +78,8 @@ class GroupFitting:
         self._apply_overrides(p, [sd.key for sd in data])
         return p
 
-    def _apply_overrides(self, p, keys: list[str]) -> None:
+    def _apply_overrides(self, p: Any, keys: list[str]) -> None:
+        """Apply the ``params=`` hook to the lmfit parameters ``p`` of runs ``keys``."""
         ov = self.params
         if ov is None:
             return
@@ -137,13 +140,15 @@ class GroupFitting:
         return out
 
     def _observed(self, sd: StepData) -> np.ndarray:
+        """(N_win, no) measured increments of the fitted channels."""
         return np.column_stack([sd.y[ch][sd.win] for _, ch in self._lags()])
 
     def _scales(self, sd: StepData) -> np.ndarray:
+        """Residual weight per fitted channel: 1 / pre-step noise."""
         return np.array([1.0 / sd.noise[ch] if sd.noise[ch] > 0 else 1.0 for _, ch in self._lags()])
 
     @staticmethod
-    def _projectable(params) -> frozenset[str]:
+    def _projectable(params: Any) -> frozenset[str]:
         """Free, unbounded, untied gains and baselines no expression refers to."""
         exprs = " ".join(par.expr for par in params.values() if par.expr)
         used = set(re.findall(r"[A-Za-z_]\w*", exprs))
@@ -164,7 +169,7 @@ class GroupFitting:
         for n in solve:
             work[n].vary = False
 
-        def resid(p):
+        def resid(p: Any) -> np.ndarray:
             pv = p.valuesdict()
             pred = self._predict(data, pv, solve)
             return np.concatenate([((o - m) * s).ravel() for o, m, s in zip(obs, pred, scl)])
@@ -202,7 +207,8 @@ class GroupFitting:
                     stderr_white=dict(zip(free, se_w)), cov=cov, corr=corr, resid=res, pred=pred,
                     obs=obs, mres=mres, scales=scl)
 
-    def _covariance(self, sens, res, scl, p: int) -> tuple[np.ndarray, np.ndarray]:
+    def _covariance(self, sens: Sequence[np.ndarray], res: Sequence[np.ndarray],
+                    scl: Sequence[np.ndarray], p: int) -> tuple[np.ndarray, np.ndarray]:
         """Coloured and white Cramer-Rao covariances (``cramer_rao``), channel by channel
         when no parameter acts on two channels (then the information matrix is block
         diagonal and the per-channel sandwiches give its diagonal blocks exactly; the
@@ -228,7 +234,8 @@ class GroupFitting:
             cov_w[np.ix_(idx, idx)] = cr.cov_white
         return cov, cov_w
 
-    def _sensitivities(self, data, best, free: list[str]) -> list[np.ndarray]:
+    def _sensitivities(self, data: Sequence[StepData], best: Any,
+                       free: list[str]) -> list[np.ndarray]:
         """Per run (N_win, no, p): d model / d parameter (central differences; through
         the lmfit constraint expressions)."""
         base = best.copy()
