@@ -66,7 +66,7 @@ class Hyper:
 
 @dataclass(frozen=True, eq=False)
 class GP:
-    """A conditioned universal-kriging GP (build with :func:`fit_gp` or :func:`condition`)."""
+    """A conditioned universal-kriging GP (build with :func:`fit_gp`)."""
 
     X: np.ndarray          # (n, d) physical inputs
     y: np.ndarray          # (n,)
@@ -90,7 +90,7 @@ class GP:
         return matern52(np.asarray(X1, float), np.asarray(X2, float),
                         np.asarray(self.hyper.ls, float), self.hyper.s2)
 
-    def _fact(self):
+    def _fact(self) -> dict:
         c = self._cache
         if "L" not in c:
             n = self.X.shape[0]
@@ -112,7 +112,7 @@ class GP:
         return self._fact()["beta"]
 
     # -- posterior ------------------------------------------------------------------
-    def _cross(self, Xs: np.ndarray):
+    def _cross(self, Xs: np.ndarray) -> tuple[np.ndarray, ...]:
         f = self._fact()
         Xs = _as2d(Xs, self.d)
         Ks = self.kern(self.X, Xs)                      # (n, m)
@@ -126,7 +126,7 @@ class GP:
         Xs = _as2d(Xs, self.d)
         return self.basis(Xs) @ f["beta"] + self.kern(Xs, self.X) @ f["alpha"]
 
-    def predict(self, Xs: np.ndarray, full_cov: bool = False):
+    def predict(self, Xs: np.ndarray, full_cov: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Posterior mean and variance (or covariance) of ``h^T beta + f`` at ``Xs``."""
         f = self._fact()
         Xs, Ks, Hs, V, R = self._cross(Xs)
@@ -215,10 +215,21 @@ def fit_gp(X: np.ndarray, y: np.ndarray, noise: np.ndarray, *,
 
     Parameters
     ----------
-    X : (n, d) inputs (physical units); y : (n,); noise : (n,) variances [y^2].
-    ls_bounds : per dimension (lo, hi) of the length scales [x units]; default
+    X : ndarray
+        (n, d) inputs [x units].
+    y : ndarray
+        (n,) outputs [y units].
+    noise : ndarray
+        (n,) given noise variances [y units^2] (the nugget is added to them).
+    ls_bounds : sequence of (float, float), optional
+        Per dimension (lo, hi) of the length scales [x units]; default
         (span / 50, 20 span).
-    fixed : use these hyperparameters instead of fitting.
+    fixed : Hyper, optional
+        Use these hyperparameters instead of fitting.
+
+    Returns
+    -------
+    GP
     """
     X = np.asarray(X, float).reshape(len(y), -1)
     y = np.asarray(y, float)
@@ -242,16 +253,13 @@ def fit_gp(X: np.ndarray, y: np.ndarray, noise: np.ndarray, *,
     bounds.append((math.log(nmin), math.log(1.0)))
     starts = []
     for l0, s0 in ((0.08, 0.1), (0.25, 0.1), (0.8, 1.0)):
-        for _ in (0,):
-            th = [min(max(math.log(l0), b[0]), b[1]) for b in bounds[:d]]
-            if d > 0:
-                th.append(math.log(s0))
-            th.append(max(math.log(max(1e-3 * float(np.median(nz) if nz.size else 1e-6), nmin)),
-                          bounds[-1][0]))
-            starts.append(np.array(th))
-            if d == 0:
-                break
-        if d == 0:
+        th = [min(max(math.log(l0), b[0]), b[1]) for b in bounds[:d]]
+        if d > 0:
+            th.append(math.log(s0))
+        th.append(max(math.log(max(1e-3 * float(np.median(nz) if nz.size else 1e-6), nmin)),
+                      bounds[-1][0]))
+        starts.append(np.array(th))
+        if d == 0:  # without length scales the starts coincide
             break
     best = None
     for th0 in starts:
