@@ -7,7 +7,19 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SAMPLES = REPO.parent / "shared" / "reference" / "samples"
+
+
+def _samples(repo: Path) -> Path:
+    """``shared/reference/samples`` beside the repository, or beside a folder holding it (a
+    git worktree under ``wt/``): the first ancestor that has it."""
+    for d in repo.parents:
+        p = d / "shared" / "reference" / "samples"
+        if p.is_dir():
+            return p
+    return repo.parent / "shared" / "reference" / "samples"
+
+
+SAMPLES = _samples(REPO)
 
 #: A short test day: one of each kind of run, enough for the round trip.
 SMALL_PLAN = {

@@ -9,7 +9,19 @@ import h5py
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent.parent
-SAMPLES = REPO.parent / "shared" / "reference" / "samples"
+
+
+def _samples(repo: Path) -> Path:
+    """``shared/reference/samples`` beside the repository, or beside a folder holding it (a
+    git worktree under ``wt/``): the first ancestor that has it."""
+    for d in repo.parents:
+        p = d / "shared" / "reference" / "samples"
+        if p.is_dir():
+            return p
+    return repo.parent / "shared" / "reference" / "samples"
+
+
+SAMPLES = _samples(REPO)
 
 
 def sample(name: str) -> Path:

@@ -18,7 +18,7 @@ import pytest
 from ingest_helpers import REPO, replace
 
 from ftbsysid.ingest import IngestWarning, iter_chunks, load, reader
-from ftbsysid.ingest.run import _finish, _prepare
+from ftbsysid.ingest.run import finish, prepare
 
 
 def _quiet():
@@ -60,7 +60,7 @@ def test_slices_give_the_same_run(copy_sample, hostile, name, chunk):
     path = hostile if name == "hostile" else copy_sample("run_0001.h5")
     w = _quiet()
     whole = load(path)
-    sliced = _finish(_prepare(path, chunk=chunk), None)
+    sliced = finish(prepare(path, chunk=chunk), None)
     w.__exit__(None, None, None)
     _same(whole.data, sliced.data)
     assert whole.meta.masked == sliced.meta.masked
