@@ -7,7 +7,7 @@ Heavy modules are imported inside the commands so that ``ftbsysid --help`` start
 from __future__ import annotations
 
 import json
-import sys
+import warnings
 from pathlib import Path
 from typing import Any, Callable, List, Optional, TypeVar
 
@@ -48,8 +48,6 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
 def _run(fn: Callable[[], T]) -> T:
     """Call ``fn``; turn domain errors into one line on stderr and an exit code."""
-    import warnings
-
     try:
         with warnings.catch_warnings():
             # ingest warnings are part of each run's meta and printed with it
@@ -70,13 +68,13 @@ def _run(fn: Callable[[], T]) -> T:
 
 
 def _connected(ex: Any, workers: int, scheduler: Optional[str]) -> bool:
-    """Start (or reach) the executor's Dask cluster; False, with a one-line error, when it
-    cannot. A serial executor needs nothing."""
+    """Start the executor's workers (or reach its Dask scheduler); False, with a one-line
+    error, when it cannot. A serial executor needs nothing."""
     if ex.serial:
         return True
     try:
-        ex.client()
-    except (OSError, ValueError) as e:
+        ex.start()
+    except (OSError, ValueError, ImportError) as e:
         where = f"--scheduler {scheduler}: cannot reach the Dask scheduler" if scheduler else \
             f"--workers {workers}: cannot start local workers"
         typer.echo(f"error: {where} ({_one_line(str(e))})", err=True)
@@ -85,9 +83,8 @@ def _connected(ex: Any, workers: int, scheduler: Optional[str]) -> bool:
 
 
 def _one_line(s: str) -> str:
-    from ftbsysid._util import safe_text
-
-    return safe_text(" ".join(s.split()))
+    """Text on one line, made terminal-safe."""
+    return _one_line_block(" ".join(s.split()))
 
 
 def _write_json(path: Path, doc: Any) -> None:
@@ -96,7 +93,6 @@ def _write_json(path: Path, doc: Any) -> None:
     atomic_write_text(path, json.dumps(doc, indent=2, ensure_ascii=False, allow_nan=False) + "\n")
 
 
-# ---------------------------------------------------------------------------------------
 @app.command()
 def inspect(
     path: Path = typer.Argument(..., help="An ftb-daq run file, or a folder of them (a campaign)."),
@@ -116,8 +112,7 @@ def inspect(
             typer.echo(format_inspect_doc(doc))
         return EXIT_BAD_INPUT if doc.get("bad") and not doc.get("runs") else EXIT_OK
 
-    code = _run(go)
-    raise typer.Exit(code)
+    raise typer.Exit(_run(go))
 
 
 def _campaign(path: Optional[Path]):
@@ -149,10 +144,7 @@ def _step_runs(paths: List[Path]):
 
     runs = []
     for p in paths or [Path.cwd()]:
-        if p.is_dir():
-            runs += list(_campaign(p).step)
-        else:
-            runs.append(load(p))
+        runs += list(_campaign(p).step) if p.is_dir() else [load(p)]
     return runs
 
 
@@ -180,6 +172,7 @@ def _finish(result: Any, json_out: Optional[Path], quiet: bool, report_out: Opti
 
 
 def _one_line_block(text: str) -> str:
+    """Text from files or results made terminal-safe (control characters escaped)."""
     from ftbsysid._util import safe_text
 
     return safe_text(text)
@@ -250,7 +243,7 @@ def fit_free(
     refine_static: bool = typer.Option(True, "--refine-static/--no-refine-static",
                                        help="Refine the static table jointly (prior from the holds)."),
     bootstrap: int = typer.Option(0, "--bootstrap", help="Bootstrap resamples over runs (0: none)."),
-    workers: int = typer.Option(1, "--workers", min=1, help="Local worker processes for the bootstrap (Dask LocalCluster)."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Local worker processes for the bootstrap (Dask with the dask extra, else a process pool)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", metavar="ADDRESS",
                                             help="Run the bootstrap on a Dask cluster, e.g. tcp://host:8786."),
     starts: int = typer.Option(2, "--starts", help="Starting points of the optimiser (>1 also checks for a second minimum)."),
@@ -266,6 +259,8 @@ def fit_free(
         from ftbsysid.fits.free import FreeFit
         from ftbsysid.fits.static import build_static_database, load_static_database
         from ftbsysid.fits.step import StepFit
+        from ftbsysid.parallel import Executor
+        from ftbsysid.reports.html import render_free_report
 
         camp = _campaign(campaign)
         _guard([json_out, report_out], camp, [static_db, blowing])
@@ -278,8 +273,6 @@ def fit_free(
         else:
             lags = None
             typer.echo("warning: no step runs and no --blowing file: tau_l, tau_n at their defaults", err=True)
-        from ftbsysid.parallel import Executor
-
         with Executor(workers, scheduler, progress=False if quiet else None, label="bootstrap") as ex:
             if bootstrap and not _connected(ex, workers, scheduler):
                 return EXIT_BAD_INPUT
@@ -287,7 +280,8 @@ def fit_free(
                           bootstrap=bootstrap, seed=seed, starts=starts, executor=ex)
             # the bootstrap shows its own bar (one live display at a time)
             res = _staged(quiet or bool(bootstrap), "free-motion fit", lambda: est.fit(camp, db, blowing=lags))
-            return _finish(res, json_out, quiet, report_out, lambda r: _free_report(r, camp, db, lags))
+            step = lags if hasattr(lags, "run_ids") else None
+            return _finish(res, json_out, quiet, report_out, lambda r: render_free_report(r, camp, db, step=step))
 
     raise typer.Exit(_run(go))
 
@@ -299,49 +293,22 @@ def datasets_make(
     params: Optional[Path] = typer.Option(None, "--params", help="JSON file overriding the truth and the plan."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a campaign already in OUTDIR."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
-    effects: Optional[str] = typer.Option(None, "--effects", help="Unmodelled effects in the truth: NAME[=VALUE],... (effect names of issue 4 at their typical value, or Effects fields, e.g. T_d=0.01)."),
+    effects: Optional[str] = typer.Option(None, "--effects", help="Unmodelled effects in the truth: NAME[=VALUE],... An effect of the registry (ftbsysid.model.effects.EFFECTS, e.g. blowing_dead_time, coulomb_friction_roll) at its typical value, VALUE replacing its magnitude; or an Effects field, e.g. T_d=0.01."),
 ) -> None:
     """Write a synthetic campaign (wind_off, static, step and free runs) and its truth."""
 
     def go() -> None:
         from ftbsysid.datasets import CampaignSpec, make_campaign
+        from ftbsysid.datasets.effects_text import parse_effects
 
         spec = CampaignSpec.from_file(params) if params else CampaignSpec()
         if effects:
-            spec = spec.updated({"effects": _parse_effects(effects)}, source="--effects")
+            spec = spec.updated({"effects": parse_effects(effects)}, source="--effects")
         with _progress(quiet, "simulating runs") as tick:
             info = make_campaign(outdir, seed=seed, spec=spec, overwrite=overwrite, progress=tick)
         typer.echo(f"wrote {len(info.files)} runs to {info.folder} (truth: {info.truth_path.name})")
 
     _run(go)
-
-
-def _parse_effects(text: str) -> dict[str, float]:
-    """``NAME[=VALUE],...`` -> Effects fields: a registry name sets its typical values
-    (VALUE, if given, replaces the first magnitude field); a field name sets that field."""
-    from ftbsysid.datasets import BadSpec
-    from ftbsysid.model.effects import EFFECTS
-
-    out: dict[str, float] = {}
-    for item in (x.strip() for x in text.split(",")):
-        if not item:
-            continue
-        name, _, val = item.partition("=")
-        name = name.strip()
-        try:
-            v = float(val) if val.strip() else None
-        except ValueError:
-            raise BadSpec(f"--effects: {item!r}: {val!r} is not a number") from None
-        if name in EFFECTS:
-            spec = EFFECTS[name]
-            out.update(dict(spec.typical))
-            if v is not None:
-                out[spec.magnitude_fields[0]] = v
-        else:
-            if v is None:
-                raise BadSpec(f"--effects: {name!r} is neither an effect name ({', '.join(EFFECTS)}) nor FIELD=VALUE")
-            out[name] = v
-    return out
 
 
 def _pipeline(campaign_dir: Path, out_html: Path, json_out: Optional[Path], quiet: bool, title: str) -> int:
@@ -400,7 +367,6 @@ def demo(
     raise typer.Exit(_run(go))
 
 
-# --- gap (issue 4): the `gap` command goes here -----------------------------------------
 @app.command()
 def gap(
     campaign: Optional[Path] = typer.Argument(None, help="Campaign folder (default: the current folder)."),
@@ -528,8 +494,6 @@ def gap_bench(
     raise typer.Exit(_run(go))
 
 
-
-# --- control (issue 8): the `control` command goes here ---------------------------------
 @app.command()
 def control(
     fit: Path = typer.Argument(..., help="Fit document: a fit's --json, the identify results.json, "
@@ -609,14 +573,6 @@ def control(
 
     raise typer.Exit(_run(go))
 
-
-
-def _free_report(res: Any, camp: Any, db: Any, lags: Any) -> str:
-    from ftbsysid.reports.html import render_free_report
-
-    return render_free_report(res, camp, db, step=lags if hasattr(lags, "run_ids") else None)
-
-
 def _staged(quiet: bool, label: str, fn: Callable[[], T]) -> T:
     """``fn()`` under a progress display (a spinner: the fits do not report steps)."""
     with _progress(quiet, label) as tick:
@@ -624,34 +580,11 @@ def _staged(quiet: bool, label: str, fn: Callable[[], T]) -> T:
         return fn()
 
 
-class _progress:
-    """A rich progress bar on a terminal; silent with --quiet or when not a terminal."""
+def _progress(quiet: bool, label: str) -> Any:
+    """The progress display of a command: none with --quiet or when stderr is not a terminal."""
+    from ftbsysid.progress import Progress
 
-    def __init__(self, quiet: bool, label: str) -> None:
-        self.enabled = not quiet and sys.stderr.isatty()
-        self.label = label
-        self._bar: Any = None
-        self._task: Any = None
-
-    def __enter__(self) -> Callable[[int, int, str], None]:
-        if self.enabled:
-            from rich.console import Console
-            from rich.progress import Progress
-
-            # on stderr: stdout carries the results (and may be piped)
-            self._bar = Progress(console=Console(stderr=True), transient=True)
-            self._bar.__enter__()
-            self._task = self._bar.add_task(self.label, total=None)
-
-        def tick(i: int, n: int, what: str) -> None:
-            if self._bar is not None:
-                self._bar.update(self._task, completed=i, total=n, description=f"{self.label}: {what}")
-
-        return tick
-
-    def __exit__(self, *exc: Any) -> None:
-        if self._bar is not None:
-            self._bar.__exit__(*exc)
+    return Progress(label, show=False if quiet else None)
 
 
 def main(argv: Optional[List[str]] = None) -> None:

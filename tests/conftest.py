@@ -1,7 +1,9 @@
-"""Shared fixtures: small synthetic campaigns generated on the fly (never committed)."""
+"""Shared fixtures (small synthetic campaigns generated on the fly, never committed) and the
+rule that the browser tests run only when asked for."""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import pytest
@@ -20,6 +22,18 @@ def _samples(repo: Path) -> Path:
 
 
 SAMPLES = _samples(REPO)
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Leave out the tests marked ``browser`` unless the ``-m`` expression names them: they
+    need chromium, which a fresh machine lacks, and a ``-m`` given on the command line
+    replaces the one in ``addopts``."""
+    if "browser" in (config.getoption("markexpr") or ""):
+        return
+    drop = [it for it in items if it.get_closest_marker("browser") is not None]
+    if drop:
+        config.hook.pytest_deselected(items=drop)
+        items[:] = [it for it in items if it.get_closest_marker("browser") is None]
+
 
 #: A short test day: one of each kind of run, enough for the round trip.
 SMALL_PLAN = {
@@ -56,3 +70,16 @@ def small_campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("small_campaign")
     make_campaign(out, seed=11, spec=CampaignSpec.from_dict(SMALL_PLAN))
     return out
+
+
+@pytest.fixture
+def no_dask(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Dask as if not installed (the core install): ``import dask.distributed`` raises
+    ImportError for the rest of the test."""
+    from ftbsysid.parallel import dask_available
+
+    for name in [m for m in sys.modules if m.split(".")[0] in ("dask", "distributed")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "dask", None)
+    monkeypatch.setitem(sys.modules, "distributed", None)
+    assert not dask_available()

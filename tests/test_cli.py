@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import math
 import shutil
 
 import h5py
+import pytest
 from typer.testing import CliRunner
 
 from ftbsysid.cli import EXIT_BAD_INPUT, app
@@ -82,24 +84,32 @@ def test_datasets_make_refuses_to_overwrite(small_campaign):
     assert "already holds a campaign" in r.output
 
 
+@pytest.mark.slow
 def test_fit_commands_end_to_end(small_campaign, tmp_path):
-    """static -> fit-step -> fit-free on a small campaign; JSON documents of the schema."""
+    """static -> fit-step -> fit-free on a small campaign whose fits converge: exit 0 each,
+    and JSON documents of the schema holding the fitted values."""
     st = tmp_path / "static.h5"
     r = runner.invoke(app, ["static", str(small_campaign), "-o", str(st), "--json", str(tmp_path / "s.json"), "-q"])
     assert r.exit_code == 0, r.output
+    assert st.is_file() and r.output == ""
     s = json.loads((tmp_path / "s.json").read_text())
     assert s["kind"] == "static" and {"C_phi", "D_gamma", "C_B", "D_B"} <= set(s["parameters"])
     r = runner.invoke(app, ["fit-step", str(small_campaign), "--json", str(tmp_path / "step.json"), "-q"])
     assert r.exit_code == 0, r.output
     step = json.loads((tmp_path / "step.json").read_text())
-    assert step["parameters"]["tau_l"]["unit"] == "s"
+    assert step["kind"] == "step" and step["fit"]["converged"] is True
+    assert step["parameters"]["tau_l"]["unit"] == "s" and step["parameters"]["tau_l"]["value"] > 0
     r = runner.invoke(app, ["fit-free", str(small_campaign), "--static", str(st), "--blowing",
                             str(tmp_path / "step.json"), "--json", str(tmp_path / "free.json"), "-q"])
-    assert r.exit_code in (0, 1), r.output
+    assert r.exit_code == 0, r.output  # exit 1 would mean the fit did not converge
     free = json.loads((tmp_path / "free.json").read_text())
-    assert free["kind"] == "free" and "predicted" in free["divergence"]
+    assert free["kind"] == "free" and free["fit"]["converged"] is True
+    assert "predicted" in free["divergence"]
     assert free["parameters"]["tau_l"]["fixed"] is True
     assert free["parameters"]["tau_l"]["value"] == step["parameters"]["tau_l"]["value"]
+    for name in ("C_pd", "C_gd", "C_pdd", "D_pd", "D_gd", "D_gdd", "tau_phi", "tau_gamma"):
+        p = free["parameters"][name]
+        assert not p.get("fixed") and math.isfinite(p["value"]) and p["stderr"] > 0, (name, p)
 
 
 def test_fit_step_without_step_runs(tmp_path, small_campaign):
@@ -122,4 +132,15 @@ def test_unreachable_scheduler_is_a_one_line_error(tmp_path):
     assert r.exit_code == EXIT_BAD_INPUT, r.output
     lines = [ln for ln in r.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and "--scheduler tcp://127.0.0.1:1" in lines[0] and "Traceback" not in r.output
+    assert not out.exists()
+
+
+def test_scheduler_without_dask_is_a_one_line_error(tmp_path, no_dask):
+    """Without the dask extra a --scheduler is refused with what to install, exit 2."""
+    out = tmp_path / "bench.json"
+    r = runner.invoke(app, ["gap-bench", "--effects", "none", "--seeds", "1", "--scheduler", "tcp://127.0.0.1:1",
+                            "--json", str(out), "-q"])
+    assert r.exit_code == EXIT_BAD_INPUT, r.output
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "--scheduler tcp://127.0.0.1:1" in lines[0] and 'ftbsysid[dask]' in lines[0]
     assert not out.exists()
