@@ -1,4 +1,4 @@
-"""Reading a one-hour run at the nominal rates: peak memory and wall time (issue 7).
+"""Reading a one-hour run at the nominal rates: peak memory and wall time.
 
 Writes a one-hour ``static`` run (acquisition 1 kHz, suspension 2 kHz, blowing 500 Hz,
 clocks offset and drifting, a pseudo-random sync line, 360 holds of 10 s) into a

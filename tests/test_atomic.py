@@ -1,5 +1,5 @@
 """Outputs are atomic, inputs are never overwritten, file text reaches a terminal escaped,
-and a campaign with a bad file is processed without it (issue 7).
+and a campaign with a bad file is processed without it.
 
 Ctrl-C is simulated by raising KeyboardInterrupt inside the writers.
 """

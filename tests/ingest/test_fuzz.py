@@ -1,4 +1,4 @@
-"""Property-based fuzzing of the reader over files derived from valid ones (issue 7).
+"""Property-based fuzzing of the reader over files derived from valid ones.
 
 Each example copies a valid run (the independent samples in ../shared, or the small
 synthetic campaign of tests/conftest.py), applies one to three mutations drawn by
@@ -11,8 +11,8 @@ hypothesis, and loads it. The oracle (:func:`outcome`) accepts exactly two endin
   of a run without wind.
 
 Any other exception fails the test, and so does an example slower than the deadline
-(a hang). Failing inputs found while writing this file are kept, built programmatically,
-in test_fuzz_regressions.py.
+(a hang). Explicit cases of the same rule, built programmatically, are in
+test_fuzz_regressions.py.
 """
 
 from __future__ import annotations

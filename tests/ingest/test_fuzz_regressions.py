@@ -1,7 +1,7 @@
-"""Inputs that broke the reader while it was fuzzed (test_fuzz.py), kept as explicit cases.
+"""Explicit cases of the fuzzing's rule (test_fuzz.py): a damaged file ends in BadRunFile
+(or a handled run), never in another exception or in numbers that are silently wrong.
 
-Each is built programmatically from a sample run log; before the fix each ended in an
-exception other than BadRunFile, or in a run whose numbers were silently wrong.
+Each is built programmatically from a sample run log.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ def _load(p):
 
 
 def test_huge_product_of_inertia_is_refused_not_overflowed(copy_sample):
-    # was: OverflowError from I_Mxz ** 2 in the positive-definiteness check
+    # the positive-definiteness check must not overflow on an absurd I_Mxz
     def f(h):
         h["rig"].attrs["I_Mxz_kgm2"] = 1e300
     with pytest.raises(BadRunFile) as ei:
@@ -34,7 +34,7 @@ def test_huge_product_of_inertia_is_refused_not_overflowed(copy_sample):
 @pytest.mark.parametrize("name,value", [("I_Mx_kgm2", 1e300), ("model_mass_kg", 1e12),
                                         ("cg_from_balance_m", np.array([0.0, 1e200, 0.0]))])
 def test_absurdly_large_rig_constants(copy_sample, name, value):
-    # was: accepted (positive and finite), then loads of 1e300 N m
+    # positive and finite is not enough: such constants would give loads of 1e300 N m
     def f(h):
         h["rig"].attrs[name] = value
     with pytest.raises(BadRunFile) as ei:
@@ -46,7 +46,7 @@ def test_absurdly_large_rig_constants(copy_sample, name, value):
                                       ("daq/pot_phi", "zero_volts"),
                                       ("conditions", "q_Pa")])
 def test_absurd_calibration_is_refused_not_overflowed(copy_sample, obj, attr):
-    # was: RuntimeWarning overflow and an attitude of inf rad
+    # the conversion must not overflow into an attitude of inf rad
     def f(h):
         h[obj].attrs[attr] = 1e308
     with pytest.raises(BadRunFile) as ei:
@@ -55,8 +55,8 @@ def test_absurd_calibration_is_refused_not_overflowed(copy_sample, obj, attr):
 
 
 def test_clock_jump_late_in_the_run_is_refused(copy_sample):
-    # was: loaded; 85 % of the transitions still paired, so the last 15 % of the
-    # suspension data sat 20 ms off, with only a 'gap' warning
+    # 85 % of the transitions still pair, and the last 15 % of the suspension data
+    # would sit 20 ms off behind a mere 'gap' warning
     def f(h):
         t = h["suspension/t"][()]
         t[int(0.85 * t.size):] += 0.02
@@ -96,7 +96,7 @@ def test_clipped_attitude_in_free_run_without_events(copy_sample):
 
 
 def test_gap_in_acquisition_masks_derivatives_only_near_it(copy_sample):
-    # was: Savitzky-Golay derivatives computed across a 50 ms hole as if it were not there
+    # the Savitzky-Golay derivatives must not bridge a 50 ms hole as if it were not there
     def f(h):
         n = h["daq/t"].shape[0]
         keep = np.r_[0:1000, 1050:n]

@@ -132,10 +132,12 @@ class Run:
 
     @property
     def kind(self) -> str:
+        """The run's kind (:data:`ftbsysid.ingest.reader.KINDS`)."""
         return self.meta.kind
 
     @property
     def run_id(self) -> str:
+        """The run's identifier from the file."""
         return self.meta.run_id
 
     @property
@@ -145,6 +147,7 @@ class Run:
         return float(t[-1] - t[0]) if t.size else 0.0
 
     def _between(self, t0: float | None, t1: float | None) -> pd.DataFrame:
+        """A copy of the rows with ``t0 <= t < t1`` (None: no bound)."""
         t = self.data["t"]
         m = np.ones(len(t), bool)
         if t0 is not None:
@@ -252,25 +255,31 @@ class Campaign:
     tares: dict[float, Tare] = field(default_factory=dict)
 
     def of_kind(self, kind: str) -> list[Run]:
+        """The runs of one kind, in file-name order."""
         return [r for r in self.runs if r.kind == kind]
 
     @property
     def static(self) -> list[Run]:
+        """The static runs."""
         return self.of_kind("static")
 
     @property
     def wind_off(self) -> list[Run]:
+        """The wind_off runs."""
         return self.of_kind("wind_off")
 
     @property
     def step(self) -> list[Run]:
+        """The step runs."""
         return self.of_kind("step")
 
     @property
     def free(self) -> list[Run]:
+        """The free runs."""
         return self.of_kind("free")
 
     @property
     def closed_loop(self) -> list[Run]:
+        """The closed_loop runs."""
         return self.of_kind("closed_loop")
 

@@ -62,6 +62,7 @@ class Plan:
     halo: int
 
     def slices(self, chunk: int = CHUNK) -> list[tuple[int, int]]:
+        """(a, b) acquisition sample ranges of about ``chunk`` samples covering k0..k1."""
         chunk = max(int(chunk), 4 * self.halo, 16)
         edges = list(range(self.k0, self.k1, chunk)) + [self.k1]
         if len(edges) > 2 and edges[-1] - edges[-2] < 2 * self.halo:

@@ -121,6 +121,7 @@ class Tare:
                    dict(runs[0].meta.rig), tuple(ids))
 
     def describe(self) -> str:
+        """One line naming the wind_off runs and the attitudes they cover."""
         return (f"wind_off holds ({len(self.phi)} points from {', '.join(self.sources)}; "
                 f"phi {np.degrees(self.phi.min()):+.1f}..{np.degrees(self.phi.max()):+.1f} "
                 f"deg, gamma {np.degrees(self.gamma.min()):+.1f}.."
