@@ -294,6 +294,8 @@ def datasets_make(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a campaign already in OUTDIR."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
     effects: Optional[str] = typer.Option(None, "--effects", help="Unmodelled effects in the truth: NAME[=VALUE],... An effect of the registry (ftbsysid.model.effects.EFFECTS, e.g. blowing_dead_time, coulomb_friction_roll) at its typical value, VALUE replacing its magnitude; or an Effects field, e.g. T_d=0.01."),
+    family: Optional[str] = typer.Option(None, "--family", help="Family of static truths: default (polynomials with one kink) or stress (saturating, asymmetric, coupled shapes and attitude-dependent blowing, drawn from the seed)."),
+    plan_preset: Optional[str] = typer.Option(None, "--plan-preset", help="Run plan to start from: default, tunnel-day (sweeps on the axes, a sparse unblown off-axis grid, six free runs to the gamma stop, one blowing) or free-only."),
 ) -> None:
     """Write a synthetic campaign (wind_off, static, step and free runs) and its truth."""
 
@@ -302,6 +304,7 @@ def datasets_make(
         from ftbsysid.datasets.effects_text import parse_effects
 
         spec = CampaignSpec.from_file(params) if params else CampaignSpec()
+        spec = spec.chosen(family=family, plan_preset=plan_preset)
         if effects:
             spec = spec.updated({"effects": parse_effects(effects)}, source="--effects")
         with _progress(quiet, "simulating runs") as tick:

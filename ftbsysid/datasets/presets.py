@@ -18,3 +18,28 @@ FREE_ONLY_PLAN: dict[str, object] = {
     "phi_sweep_cmu": [], "gamma_sweep_cmu": [], "cmu_sweep": [], "cmu_sweep_phi_deg": [], "grid_cmu": [],
     "step_cmu": [], "step_repeats": 0, "n_free": 4,
 }
+
+#: What one tunnel day affords: phi sweeps at gamma = 0 and gamma sweeps at phi = 0, both
+#: with and without blowing; an off-axis grid at phi in {+-15, +-30} x gamma in {+-10, +-20}
+#: deg without blowing; the step runs of the default plan; six free runs that diverge to
+#: the gamma stop, the last one blowing at C_mu = 0.01, so that blowing is carried through
+#: attitudes no blown hold covers.
+TUNNEL_DAY_PLAN: dict[str, object] = {
+    "phi_sweep_deg": [float(x) for x in range(-30, 31, 5)],
+    "gamma_sweep_deg": [float(x) for x in range(-25, 26, 5)],
+    "grid_phi_deg": [-30.0, -15.0, 15.0, 30.0],
+    "grid_gamma_deg": [-20.0, -10.0, 10.0, 20.0],
+    "grid_cmu": [0.0],
+    "phi_sweep_cmu": [0.0, 0.01, -0.01, 0.02, -0.02],
+    "gamma_sweep_cmu": [0.0, 0.01, -0.01],
+    "n_free": 6,
+    "free_cmu": [0.0, 0.0, 0.0, 0.0, 0.0, 0.01],
+    "free_release_deg": [],
+}
+
+#: Named plans for ``{"plan": {"preset": NAME}}`` (the other plan fields apply on top).
+PLAN_PRESETS: dict[str, dict[str, object]] = {
+    "default": {},
+    "tunnel-day": TUNNEL_DAY_PLAN,
+    "free-only": FREE_ONLY_PLAN,
+}

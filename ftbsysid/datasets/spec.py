@@ -8,6 +8,13 @@ parameter file (``--params``) overrides any field, e.g.::
      "aero": {"D_gamma": 0.12},
      "sensors": {"noise_M": [0.0011, 0.002, 0.007]},
      "plan": {"n_free": 4}}
+
+Two keys name a whole set of values: ``{"aero": {"family": "stress"}}`` takes the stress
+family of truths (:mod:`ftbsysid.datasets.stress`), whose shapes are drawn from the
+campaign's seed (the fields given beside ``family`` are kept; ``"draw": false`` keeps
+every field as given, which is how ``truth.json`` records a drawn truth), and
+``{"plan": {"preset": "tunnel-day"}}`` starts the plan from a named preset
+(:data:`ftbsysid.datasets.presets.PLAN_PRESETS`) before the other plan fields apply.
 """
 
 from __future__ import annotations
@@ -18,8 +25,12 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping
 
+import numpy as np
+
 from ftbsysid._util import read_json_object
 from ftbsysid.datasets.aero import AeroTruth
+from ftbsysid.datasets.presets import PLAN_PRESETS
+from ftbsysid.datasets.stress import StressAeroTruth, draw_stress_truth
 from ftbsysid.model.effects import Effects
 from ftbsysid.model.params import ModelParams
 
@@ -227,34 +238,60 @@ class CampaignSpec:
     """Everything that defines a synthetic campaign but the seed."""
 
     model: ModelParams = field(default_factory=ModelParams)
-    aero: AeroTruth = field(default_factory=AeroTruth)
+    aero: AeroTruth | StressAeroTruth = field(default_factory=AeroTruth)
     rig: RigSpec = field(default_factory=RigSpec)
     sensors: SensorSpec = field(default_factory=SensorSpec)
     plan: PlanSpec = field(default_factory=PlanSpec)
     #: Unmodelled effects in the truth (all off by default; ``{"effects": {"T_d": 0.005}}``).
     effects: Effects = field(default_factory=Effects)
+    #: Stress shapes still to be drawn from the seed: the aero fields given, kept as they
+    #: are (None: the aero section is final).
+    aero_keep: tuple[str, ...] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe sections (model, aero, rig, sensors, plan, effects), read back by ``from_dict``."""
         return {
             "model": self.model.to_dict(),
-            "aero": self.aero.to_dict(),
+            "aero": self._aero_dict(),
             "rig": _plain(dataclasses.asdict(self.rig)),
             "sensors": _plain(dataclasses.asdict(self.sensors)),
             "plan": _plain(dataclasses.asdict(self.plan)),
             "effects": self.effects.to_dict(),
         }
 
+    def _aero_dict(self) -> dict[str, Any]:
+        d = self.aero.to_dict()
+        if self.aero_keep is not None:  # what reproduces the draw: the family and the kept fields
+            return {"family": "stress", **{k: d[k] for k in self.aero_keep}}
+        if isinstance(self.aero, StressAeroTruth):
+            d["draw"] = False
+        return d
+
+    def resolved(self, seed: int) -> "CampaignSpec":
+        """The spec with any stress shapes drawn from ``seed`` (a stream of its own, so the
+        campaign's other draws are those of the same seed without it)."""
+        if self.aero_keep is None:
+            return self
+        drawn = draw_stress_truth(np.random.default_rng((int(seed), 0x5E55)), base=self.aero)
+        kept = {k: getattr(self.aero, k) for k in self.aero_keep}
+        return dataclasses.replace(self, aero=dataclasses.replace(drawn, **kept), aero_keep=None)
+
     def updated(self, overrides: Mapping[str, Any], source: str = "overrides") -> "CampaignSpec":
         """Return a copy with the sections of ``overrides`` applied (see module doc)."""
-        known = {f.name for f in fields(self)}
+        known = set(SECTIONS)
         changes: dict[str, Any] = {}
+        spec = self
         for section, values in overrides.items():
             if section not in known:
                 raise BadSpec(f"{source}: unknown section {section!r} (expected one of {sorted(known)})")
             if not isinstance(values, Mapping):
                 raise BadSpec(f"{source}: section {section!r} must be an object")
-            current = getattr(self, section)
+            if section == "aero":
+                spec = spec._with_family(values, source)
+                values = {k: v for k, v in values.items() if k not in ("family", "draw")}
+            elif section == "plan" and "preset" in values:
+                values = _with_preset(values, source)
+            current = getattr(spec, section)
             names = {f.name: f for f in fields(current)}
             upd: dict[str, Any] = {}
             for k, v in values.items():
@@ -265,7 +302,34 @@ class CampaignSpec:
                 changes[section] = dataclasses.replace(current, **upd)
             except ValueError as e:  # a section's own validation (e.g. effects: T_d >= 0)
                 raise BadSpec(f"{source}: {section}: {e}") from None
-        return dataclasses.replace(self, **changes)
+            if section == "aero" and spec.aero_keep is not None:
+                changes["aero_keep"] = tuple(dict.fromkeys(spec.aero_keep + tuple(upd)))
+        return dataclasses.replace(spec, **changes)
+
+    def chosen(self, family: str | None = None, plan_preset: str | None = None) -> "CampaignSpec":
+        """The spec with a family of truths and a plan preset chosen by name (None: as is)."""
+        spec = self
+        if family is not None:
+            spec = spec.updated({"aero": {"family": family}}, source="--family")
+        if plan_preset is not None:
+            spec = spec.updated({"plan": {"preset": plan_preset}}, source="--plan-preset")
+        return spec
+
+    def _with_family(self, values: Mapping[str, Any], source: str) -> "CampaignSpec":
+        """Switch the aero family if the section names one; a stress family is drawn unless
+        ``"draw": false``."""
+        family = values.get("family")
+        if family is None:
+            return self
+        if family not in AERO_FAMILIES:
+            raise BadSpec(f"{source}: aero.family: unknown family {family!r} (expected one of {sorted(AERO_FAMILIES)})")
+        cls = AERO_FAMILIES[family]
+        aero = self.aero if isinstance(self.aero, cls) else cls()
+        draw = values.get("draw", True)
+        if not isinstance(draw, bool):
+            raise BadSpec(f"{source}: aero.draw: expected true or false")
+        keep = () if (cls is StressAeroTruth and draw) else None
+        return dataclasses.replace(self, aero=aero, aero_keep=keep)
 
     @classmethod
     def from_file(cls, path: str | Path) -> "CampaignSpec":
@@ -277,6 +341,22 @@ class CampaignSpec:
     def from_dict(cls, d: Mapping[str, Any]) -> "CampaignSpec":
         """The defaults updated with the sections of ``d`` (see ``updated``)."""
         return cls().updated(d, source="spec")
+
+
+#: The sections of a parameter file, in the order of :class:`CampaignSpec`.
+SECTIONS = ("model", "aero", "rig", "sensors", "plan", "effects")
+
+#: The families of static truths, by the name ``aero.family`` takes.
+AERO_FAMILIES: Mapping[str, type] = {"default": AeroTruth, "stress": StressAeroTruth}
+
+
+def _with_preset(values: Mapping[str, Any], source: str) -> dict[str, Any]:
+    """A plan section with its named preset filled in under the fields given beside it."""
+    name = values["preset"]
+    if name not in PLAN_PRESETS:
+        raise BadSpec(f"{source}: plan.preset: unknown preset {name!r} (expected one of {sorted(PLAN_PRESETS)})")
+    rest = {k: v for k, v in values.items() if k != "preset"}
+    return {**PLAN_PRESETS[name], **rest}
 
 
 def _plain(x: Any) -> Any:

@@ -119,3 +119,57 @@ def test_the_equilibrium_is_the_truths_zero_and_the_seed_decides_the_shapes():
 def test_bad_shapes_are_refused():
     with pytest.raises(ValueError, match="sat_phi_pos"):
         StressAeroTruth(sat_phi_pos=0.0)
+
+
+def test_a_parameter_file_selects_the_family_and_the_preset_and_the_truth_file_reproduces_it():
+    from ftbsysid.datasets import CampaignSpec
+
+    s = CampaignSpec().updated({"aero": {"family": "stress", "C_phi": -0.02},
+                                "plan": {"preset": "tunnel-day", "n_free": 5}})
+    assert isinstance(s.aero, StressAeroTruth) and s.aero_keep == ("C_phi",)
+    assert s.plan.n_free == 5 and s.plan.free_cmu[-1] == 0.01 and 0.01 in s.plan.gamma_sweep_cmu
+    r3, r4 = s.resolved(3), s.resolved(4)
+    assert r3.aero.C_phi == -0.02 and r3.aero != r4.aero and r3.aero_keep is None
+    # the drawn truth as truth.json records it reads back to the same truth
+    assert CampaignSpec.from_dict(r3.to_dict()) == r3
+    # and the spec before the draw reads back to the same draw
+    assert CampaignSpec.from_dict(s.to_dict()).resolved(3) == r3
+    assert s.chosen(family="default").aero == CampaignSpec().aero
+
+
+@pytest.mark.parametrize("overrides,match", [
+    ({"aero": {"family": "foo"}}, "aero.family: unknown family 'foo'"),
+    ({"plan": {"preset": "foo"}}, "plan.preset: unknown preset 'foo'"),
+    ({"aero": {"family": "stress", "draw": "yes"}}, "aero.draw: expected true or false"),
+    ({"aero": {"family": "stress", "sat_phi_pos": -1.0}}, "sat_phi_pos"),
+])
+def test_bad_family_or_preset_names_the_field(overrides, match):
+    from ftbsysid.datasets import BadSpec, CampaignSpec
+
+    with pytest.raises(BadSpec, match=match):
+        CampaignSpec().updated(overrides)
+
+
+@pytest.mark.slow
+def test_a_stress_tunnel_day_campaign_carries_blowing_off_the_axes(tmp_path):
+    """The tunnel-day plan's free runs diverge to the gamma stop through |gamma| 20-28 deg,
+    beyond the off-axis grid, and its one blown free run passes off-axis attitudes."""
+    from ftbsysid.datasets import CampaignSpec, load_truth, make_campaign
+
+    spec = CampaignSpec().chosen(family="stress", plan_preset="tunnel-day")
+    info = make_campaign(tmp_path / "c", seed=2, spec=spec)
+    truth = load_truth(tmp_path / "c")
+    assert isinstance(truth.spec.aero, StressAeroTruth)
+    assert truth.spec.aero == spec.resolved(2).aero
+    free = [r for r, k in info.kinds.items() if k == "free"]
+    assert len(free) == 6
+    beyond, blown_phi = [], []
+    for i, rid in enumerate(free):
+        s = truth.series(rid)
+        g = np.degrees(np.abs(s["gamma"]))
+        beyond.append(np.mean(g > 20.0))
+        if i == len(free) - 1:  # free_cmu cycles to 0.01 on the last run
+            assert np.max(np.abs(s["cmu_command"])) == pytest.approx(0.01)
+            blown_phi.append(np.degrees(np.max(np.abs(s["phi"]))))
+    assert min(beyond) > 0.05
+    assert blown_phi[0] > 10.0

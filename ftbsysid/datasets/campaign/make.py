@@ -88,7 +88,8 @@ def make_campaign(
     seed : int
         Seed of every random draw (sensors, clocks, initial attitudes).
     spec : CampaignSpec, optional
-        The truth and the run plan; default: the paper's values and a full test day.
+        The truth and the run plan; default: the paper's values and a full test day. A
+        stress family's shapes are drawn from ``seed`` (:meth:`CampaignSpec.resolved`).
     truth_series : bool
         Also write ``truth/<run_id>.npz`` with the true histories on the acquisition samples.
     progress : callable, optional
@@ -98,7 +99,7 @@ def make_campaign(
     -------
     CampaignInfo
     """
-    spec = spec or CampaignSpec()
+    spec = (spec or CampaignSpec()).resolved(seed)
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
     if not overwrite and (any(out.glob("*.h5")) or (out / "truth.json").exists()):
