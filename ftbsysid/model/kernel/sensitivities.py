@@ -1,0 +1,523 @@
+"""Forward sensitivities and long RK4 steps of the free motion, compiled.
+
+``simulate_sens_into`` integrates the same model as ``simulate_into`` (no effects) and,
+optionally, the derivatives of its discrete solution with respect to chosen parameters
+and to the initial attitude and rates. The derivatives are those of the RK4 map itself
+(each stage differentiated: dk = F_x(x_s) S_s + F_p(x_s) with S_s the sensitivity at the
+stage point), so they equal the limit of finite differences of the simulated outputs,
+not just the sensitivities of the exact solution. Sensitivity columns ``S`` (8, nc) are
+d x[0..7] / d column. Array layout: :mod:`ftbsysid.model.kernel.layout`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .integrate import rk4_update, stage_point, store_row
+from .interp import eval_table, table_grad
+from .layout import (
+    MODE_FREE,
+    MODE_STOPPED,
+    N_EFFECTS,
+    N_STATE,
+    P_C_F,
+    P_C_GD,
+    P_C_PD,
+    P_C_PDD,
+    P_D_F,
+    P_D_GD,
+    P_D_GDD,
+    P_D_PD,
+    P_GAMMA_LIMIT,
+    P_I_MX,
+    P_I_MXZ,
+    P_I_MY,
+    P_I_MZ,
+    P_PHI_LIMIT,
+    P_TAU_GAMMA,
+    P_TAU_L,
+    P_TAU_N,
+    P_TAU_PHI,
+)
+from .rhs import at_stop, rhs
+
+# ------------------------------------------------------- derivative of one stage
+
+
+@njit(cache=True, inline="always")
+def _needs_lag_values(vary, n_g):
+    """Whether a lag time constant is varied (its direct term needs the table values)."""
+    for j in range(n_g):
+        if vary[j] == P_TAU_PHI or vary[j] == P_TAU_GAMMA or vary[j] == P_TAU_L or vary[j] == P_TAU_N:
+            return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def _motion_partials(th, phi, pd, gd):
+    """The 2 x 2 system of the accelerations at one stage and its state partials.
+
+    Returns (s, c, sc, a11, a12, a22, det, r1_phi, r2_phi, r1_pd, r1_gd, r2_pd, r2_gd,
+    a12_phi, a22_phi): sin and cos of phi and their product, the matrix entries and
+    determinant, and the partial derivatives of the right-hand sides r1, r2 and of the
+    matrix entries with respect to the states.
+    """
+    imx = th[P_I_MX]
+    imy = th[P_I_MY]
+    imz = th[P_I_MZ]
+    imxz = th[P_I_MXZ]
+    s = math.sin(phi)
+    c = math.cos(phi)
+    sc = s * c
+    c2s2 = c * c - s * s
+    a11 = imx - th[P_C_PDD]
+    a12 = c * imxz
+    a22 = imy * s * s + imz * c * c - th[P_D_GDD]
+    det = a11 * a22 - a12 * a12
+    r1_phi = -c2s2 * (imz - imy) * gd * gd
+    r2_phi = -2.0 * c2s2 * (imy - imz) * pd * gd + pd * pd * c * imxz
+    r1_pd = th[P_C_PD] - th[P_C_F]
+    r1_gd = th[P_C_GD] - 2.0 * sc * (imz - imy) * gd
+    r2_pd = th[P_D_PD] - 2.0 * sc * (imy - imz) * gd + 2.0 * pd * s * imxz
+    r2_gd = th[P_D_GD] - th[P_D_F] - 2.0 * sc * (imy - imz) * pd
+    a12_phi = -s * imxz
+    a22_phi = 2.0 * sc * (imy - imz)
+    return (s, c, sc, a11, a12, a22, det, r1_phi, r2_phi, r1_pd, r1_gd, r2_pd, r2_gd,
+            a12_phi, a22_phi)
+
+
+@njit(cache=True, inline="always")
+def _lag_sens(th, x, S, tg, j, pi, mas1, mas2, f1, f2, dS):
+    """Rows 4 to 7 of dS column j: the four lags, with the direct term of a varied
+    time constant (``pi`` its packed index, -1 for no parameter)."""
+    tphi = th[P_TAU_PHI]
+    tgam = th[P_TAU_GAMMA]
+    tl = th[P_TAU_L]
+    tn = th[P_TAU_N]
+    dphi = S[0, j]
+    dgam = S[1, j]
+    e4 = (tg[0, 0] * dphi + tg[0, 1] * dgam - S[4, j]) / tphi
+    e5 = (tg[1, 0] * dphi + tg[1, 1] * dgam - S[5, j]) / tgam
+    e6 = (tg[2, 0] * dphi + tg[2, 1] * dgam - S[6, j]) / tl
+    e7 = (tg[3, 0] * dphi + tg[3, 1] * dgam - S[7, j]) / tn
+    if pi == P_TAU_PHI:
+        e4 -= (mas1 - x[4]) / (tphi * tphi)
+    elif pi == P_TAU_GAMMA:
+        e5 -= (mas2 - x[5]) / (tgam * tgam)
+    elif pi == P_TAU_L:
+        e6 -= (f1 - x[6]) / (tl * tl)
+    elif pi == P_TAU_N:
+        e7 -= (f2 - x[7]) / (tn * tn)
+    dS[4, j] = e4
+    dS[5, j] = e5
+    dS[6, j] = e6
+    dS[7, j] = e7
+
+
+@njit(cache=True, inline="always")
+def _direct_terms(pi, pd, gd, pdd, gdd, pt):
+    """Direct derivatives by parameter ``pi`` of (r1, r2, a11, a12, a22) and of the
+    moments M_phi_A, M_gamma_A (dm1, dm2); zeros for any other index. I_A, k_G and k_T
+    cancel (no delay) and the stop angles act only through the stop."""
+    s, c, sc = pt[0], pt[1], pt[2]
+    dr1 = dr2 = da11 = da12 = da22 = dm1 = dm2 = 0.0
+    if pi == P_C_PD:
+        dr1 = pd
+        dm1 = pd
+    elif pi == P_C_GD:
+        dr1 = gd
+        dm1 = gd
+    elif pi == P_C_PDD:
+        da11 = -1.0
+        dm1 = pdd
+    elif pi == P_D_PD:
+        dr2 = pd
+        dm2 = pd
+    elif pi == P_D_GD:
+        dr2 = gd
+        dm2 = gd
+    elif pi == P_D_GDD:
+        da22 = -1.0
+        dm2 = gdd
+    elif pi == P_C_F:
+        dr1 = -pd
+    elif pi == P_D_F:
+        dr2 = -gd
+    elif pi == P_I_MX:
+        da11 = 1.0
+    elif pi == P_I_MY:
+        dr1 = sc * gd * gd
+        dr2 = -2.0 * sc * pd * gd
+        da22 = s * s
+    elif pi == P_I_MZ:
+        dr1 = -sc * gd * gd
+        dr2 = 2.0 * sc * pd * gd
+        da22 = c * c
+    elif pi == P_I_MXZ:
+        dr2 = pd * pd * s
+        da12 = c
+    return dr1, dr2, da11, da12, da22, dm1, dm2
+
+
+@njit(cache=True, inline="always")
+def _accel_sens(pt, S, j, pdd, gdd, dr1, dr2, da11, da12, da22):
+    """Derivatives (dphi_dd, dgamma_dd) along column j: the 2 x 2 system differentiated,
+    the direct terms (dr1 .. da22) plus the state partials times S[:, j]."""
+    (_, _, _, a11, a12, a22, det, r1_phi, r2_phi, r1_pd, r1_gd, r2_pd, r2_gd,
+     a12_phi, a22_phi) = pt
+    dphi = S[0, j]
+    dpd = S[2, j]
+    dgd = S[3, j]
+    dr1 += S[4, j] + S[6, j] + r1_phi * dphi + r1_pd * dpd + r1_gd * dgd
+    dr2 += S[5, j] + S[7, j] + r2_phi * dphi + r2_pd * dpd + r2_gd * dgd
+    da12 += a12_phi * dphi
+    da22 += a22_phi * dphi
+    q1 = dr1 - (da11 * pdd + da12 * gdd)
+    q2 = dr2 - (da12 * pdd + da22 * gdd)
+    dpdd = (q1 * a22 - a12 * q2) / det
+    dgdd = (a11 * q2 - a12 * q1) / det
+    return dpdd, dgdd
+
+
+@njit(cache=True, inline="always")
+def _aux_sens(th, S, j, dpdd, dgdd, dm1, dm2, daux):
+    """Column j of daux: d(phi_dd, gamma_dd, M_phi_A, M_gamma_A)."""
+    daux[0, j] = dpdd
+    daux[1, j] = dgdd
+    daux[2, j] = (S[4, j] + S[6, j] + th[P_C_PD] * S[2, j] + th[P_C_GD] * S[3, j]
+                  + th[P_C_PDD] * dpdd + dm1)
+    daux[3, j] = (S[5, j] + S[7, j] + th[P_D_PD] * S[2, j] + th[P_D_GD] * S[3, j]
+                  + th[P_D_GDD] * dgdd + dm2)
+
+
+@njit(cache=True)
+def sens_stage(th, pax, gax, cax, coef, k0, x, cmu, mode, S, vary, n_g, aux, dS, daux, want_aux, tg):
+    """Derivative of the state derivative along the sensitivity columns ``S`` (8, nc):
+    dS = F_x S + F_p (the F_p part only in the first ``n_g`` columns, parameter
+    ``vary[j]`` for column j). ``aux`` holds phi_dd, gamma_dd of the same stage from
+    :func:`rhs`. With ``want_aux`` also daux (4, nc): d(phi_dd, gamma_dd, M_phi_A,
+    M_gamma_A). Free or stopped mode, no effects; ``tg`` (4, 2) is workspace."""
+    free = mode == MODE_FREE
+    pd = x[2] if free else 0.0
+    gd = x[3] if free else 0.0
+    table_grad(pax, gax, cax, coef, k0, x[0], x[1], cmu, tg)
+    mas1 = mas2 = f1 = f2 = 0.0
+    if _needs_lag_values(vary, n_g):
+        mas1, mas2, f1, f2 = eval_table(pax, gax, cax, coef, k0, x[0], x[1], cmu)
+    pdd = aux[0]
+    gdd = aux[1]
+    pt = _motion_partials(th, x[0], pd, gd)
+    for j in range(S.shape[1]):
+        pi = vary[j] if j < n_g else -1
+        _lag_sens(th, x, S, tg, j, pi, mas1, mas2, f1, f2, dS)
+        dr1, dr2, da11, da12, da22, dm1, dm2 = _direct_terms(pi, pd, gd, pdd, gdd, pt)
+        if free:
+            dpdd, dgdd = _accel_sens(pt, S, j, pdd, gdd, dr1, dr2, da11, da12, da22)
+            dS[0, j] = S[2, j]
+            dS[1, j] = S[3, j]
+        else:
+            dpdd = 0.0
+            dgdd = 0.0
+            dS[0, j] = 0.0
+            dS[1, j] = 0.0
+        dS[2, j] = dpdd
+        dS[3, j] = dgdd
+        if want_aux:
+            _aux_sens(th, S, j, dpdd, dgdd, dm1, dm2, daux)
+
+
+@njit(cache=True)
+def store_sens(sout, n, S, daux, cols):
+    """Sensitivities of the output columns ``cols`` at row n (see ``store_row``)."""
+    for ci in range(cols.shape[0]):
+        col = cols[ci]
+        for j in range(S.shape[1]):
+            if col < 4:
+                v = S[col, j]
+            elif col == 4:
+                v = daux[0, j]
+            elif col == 5:
+                v = daux[1, j]
+            elif col < 10:
+                v = S[col - 2, j]
+            else:
+                v = daux[col - 8, j]
+            sout[n, ci, j] = v
+
+
+@njit(cache=True)
+def clamp_sens(x, S, plim, glim):
+    """:func:`at_stop` with the sensitivities: a clamped coordinate and both rates no
+    longer depend on anything."""
+    hit_p = abs(x[0]) >= plim
+    hit_g = abs(x[1]) >= glim
+    if not at_stop(x, plim, glim):
+        return False
+    for j in range(S.shape[1]):
+        if hit_p:
+            S[0, j] = 0.0
+        if hit_g:
+            S[1, j] = 0.0
+        S[2, j] = 0.0
+        S[3, j] = 0.0
+    return True
+
+
+# ------------------------------------------------------------------- long steps
+
+
+@njit(cache=True, inline="always")
+def hermite_weights(u, hs):
+    """Cubic Hermite weights (value 0, value 1, slope 0, slope 1) at the fraction u of a
+    step of length hs [s]."""
+    u2 = u * u
+    u3 = u2 * u
+    w00 = 2.0 * u3 - 3.0 * u2 + 1.0
+    w01 = 1.0 - w00
+    w10 = hs * (u3 - 2.0 * u2 + u)
+    w11 = hs * (u3 - u2)
+    return w00, w01, w10, w11
+
+
+@njit(cache=True, inline="always")
+def _constant(u, a, b):
+    """True when u[a..b] (inclusive) are all equal."""
+    for i in range(a + 1, b + 1):
+        if u[i] != u[a]:
+            return False
+    return True
+
+
+@njit(cache=True, inline="always")
+def _step_intervals(cmu, n, n_t, kmax):
+    """Grid intervals of the step from row n: ``kmax`` where the input is constant over
+    it and it ends inside the grid, else 1."""
+    kk = kmax
+    if n + kk > n_t - 1:
+        kk = 1
+    if kk > 1 and not _constant(cmu, n, n + kk):
+        kk = 1
+    return kk
+
+
+@njit(cache=True)
+def _reaches_stop(xa, x, kk, hs, plim, glim):
+    """Whether phi or gamma reaches its stop at the end of a long step or on a grid
+    row inside it (cubic Hermite between the ends; the slopes are the rates)."""
+    if abs(x[0]) >= plim or abs(x[1]) >= glim:
+        return True
+    for r in range(1, kk):
+        w00, w01, w10, w11 = hermite_weights(r / kk, hs)
+        if abs(w00 * xa[0] + w01 * x[0] + w10 * xa[2] + w11 * x[2]) >= plim:
+            return True
+        if abs(w00 * xa[1] + w01 * x[1] + w10 * xa[3] + w11 * x[3]) >= glim:
+            return True
+    return False
+
+
+@njit(cache=True)
+def _first_stage(th, pax, gax, cax, coef, k0, eff0, x, c, m, S, vary, n_g, k1, aux, d1, daux, tg,
+                 cols, row, out, sout):
+    """Stage 1 at grid row ``row`` (also the next step's first stage): k1, aux and d1,
+    and the outputs and their sensitivities of that row."""
+    rhs(th, pax, gax, cax, coef, k0, eff0, x, c, m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        0.0, 0.0, False, k1, aux)
+    if S.shape[1]:
+        sens_stage(th, pax, gax, cax, coef, k0, x, c, m, S, vary, n_g, aux, d1, daux, True, tg)
+        store_sens(sout, row, S, daux, cols)
+    for i in range(4):
+        out[row, i] = x[i]
+    store_row(out, row, x, aux)
+
+
+@njit(cache=True)
+def _later_stage(th, pax, gax, cax, coef, k0, eff0, xa, kp, hc, c, m, Sa, dp, vary, n_g,
+                 xs, k, aux_s, Ss, d, daux, tg):
+    """RK4 stage at xs = xa + hc kp (and Ss = Sa + hc dp): k and, with sensitivities, d."""
+    stage_point(xs, xa, hc, kp)
+    rhs(th, pax, gax, cax, coef, k0, eff0, xs, c, m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        0.0, 0.0, False, k, aux_s)
+    if Sa.shape[1]:
+        for i in range(8):
+            for j in range(Sa.shape[1]):
+                Ss[i, j] = Sa[i, j] + hc * dp[i, j]
+        sens_stage(th, pax, gax, cax, coef, k0, xs, c, m, Ss, vary, n_g, aux_s, d, daux, False, tg)
+
+
+@njit(cache=True)
+def _rk4_stages(th, pax, gax, cax, coef, k0, eff0, t, cmu, n, kk, h, m, xa, k1a, Sa, d1a, vary, n_g,
+                x, xs, k2, k3, k4, aux_s, Ss, d2, d3, d4, daux, tg):
+    """Stages 2 to 4 of a step of ``kk`` intervals from row n (stage 1: k1a, d1a at xa,
+    Sa) and the new state x; returns the step length hs [s] and hs / 6. One interval
+    sees the input's first-order hold, a long one the constant input."""
+    hs = kk * (t[n + 1] - t[n]) if kk == 1 else kk * h
+    hh = 0.5 * hs
+    if kk == 1:
+        cm = 0.5 * (cmu[n] + cmu[n + 1])
+        c4 = cmu[n + 1]
+    else:
+        cm = cmu[n]
+        c4 = cmu[n]
+    _later_stage(th, pax, gax, cax, coef, k0, eff0, xa, k1a, hh, cm, m, Sa, d1a, vary, n_g,
+                 xs, k2, aux_s, Ss, d2, daux, tg)
+    _later_stage(th, pax, gax, cax, coef, k0, eff0, xa, k2, hh, cm, m, Sa, d2, vary, n_g,
+                 xs, k3, aux_s, Ss, d3, daux, tg)
+    _later_stage(th, pax, gax, cax, coef, k0, eff0, xa, k3, hs, c4, m, Sa, d3, vary, n_g,
+                 xs, k4, aux_s, Ss, d4, daux, tg)
+    h6 = hs / 6.0
+    rk4_update(x, xa, h6, k1a, k2, k3, k4)
+    return hs, h6
+
+
+@njit(cache=True, inline="always")
+def _sens_update(S, Sa, h6, d1, d2, d3, d4):
+    """RK4 combination of the sensitivities, S = Sa + h6 (d1 + 2 d2 + 2 d3 + d4)."""
+    for i in range(8):
+        for j in range(S.shape[1]):
+            S[i, j] = Sa[i, j] + h6 * (d1[i, j] + 2.0 * d2[i, j] + 2.0 * d3[i, j] + d4[i, j])
+
+
+@njit(cache=True)
+def _fill_long_step(out, sout, cols, n, kk, hs, xa, x, k1a, k1, auxa, aux, Sa, S, d1a, d1):
+    """Rows strictly inside a step of ``kk`` intervals from row n: states (columns 0-3,
+    6-9) and their sensitivities by cubic Hermite between the ends, accelerations and
+    moments (4, 5, 10, 11) and theirs linearly."""
+    nn = n + kk
+    for r in range(1, kk):
+        u = r / kk
+        w00, w01, w10, w11 = hermite_weights(u, hs)
+        row = n + r
+        for i in range(8):
+            v = w00 * xa[i] + w01 * x[i] + w10 * k1a[i] + w11 * k1[i]
+            out[row, i if i < 4 else i + 2] = v
+        out[row, 4] = (1.0 - u) * auxa[0] + u * aux[0]
+        out[row, 5] = (1.0 - u) * auxa[1] + u * aux[1]
+        out[row, 10] = (1.0 - u) * auxa[2] + u * aux[2]
+        out[row, 11] = (1.0 - u) * auxa[3] + u * aux[3]
+        if S.shape[1]:
+            for ci in range(cols.shape[0]):
+                col = cols[ci]
+                if col < 4 or (col >= 6 and col < 10):
+                    i = col if col < 4 else col - 2
+                    for j in range(S.shape[1]):
+                        sout[row, ci, j] = (w00 * Sa[i, j] + w01 * S[i, j]
+                                            + w10 * d1a[i, j] + w11 * d1[i, j])
+                else:
+                    for j in range(S.shape[1]):
+                        sout[row, ci, j] = (1.0 - u) * sout[n, ci, j] + u * sout[nn, ci, j]
+
+
+@njit(cache=True)
+def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, cols, out, sout):
+    """Free motion (no effects) with RK4 steps of up to ``kmax`` grid intervals, and
+    optionally forward sensitivities; fills ``out`` (N, 12); returns the stop index.
+
+    With ``kmax`` = 1 every step is one grid interval and ``out`` is what
+    :func:`simulate_into` gives (same operations). With ``kmax`` > 1 a step spans
+    ``kmax`` intervals where the input is constant over it and the step does not reach
+    a stop; elsewhere (input changing, a stop crossed, the end of the grid) one
+    interval at a time, so the stops are found on the grid exactly. Rows inside a long
+    step: the states (columns 0-3, 6-9) by cubic Hermite interpolation between the
+    step's ends (values and derivatives), accelerations and moments (4, 5, 10, 11)
+    linearly; only the end rows have the exact ones.
+
+    ``S0`` (8, nc): initial sensitivities (d x0 / d column); columns j < len(vary) are
+    parameter vary[j] (packed index), the rest initial-condition directions (no direct
+    term). ``sout`` (N, len(cols), nc) receives d out[:, cols] / d column. nc = 0:
+    no sensitivities.
+    """
+    n_t = t.shape[0]
+    nc = S0.shape[1]
+    n_g = vary.shape[0]
+    x = x0[:N_STATE].copy()
+    xa = np.empty(N_STATE)
+    k1 = np.empty(N_STATE)
+    k1a = np.empty(N_STATE)
+    k2 = np.empty(N_STATE)
+    k3 = np.empty(N_STATE)
+    k4 = np.empty(N_STATE)
+    xs = np.empty(N_STATE)
+    aux = np.empty(4)
+    auxa = np.empty(4)
+    aux_s = np.empty(4)
+    S = S0.copy()
+    Sa = np.empty((8, nc))
+    Ss = np.empty((8, nc))
+    d1 = np.empty((8, nc))
+    d1a = np.empty((8, nc))
+    d2 = np.empty((8, nc))
+    d3 = np.empty((8, nc))
+    d4 = np.empty((8, nc))
+    daux = np.empty((4, nc))
+    tg = np.empty((4, 2))
+    plim = th[P_PHI_LIMIT]
+    glim = th[P_GAMMA_LIMIT]
+    eff0 = np.zeros(N_EFFECTS)
+    m = MODE_FREE
+    stop = -1
+    if clamp_sens(x, S, plim, glim):
+        m = MODE_STOPPED
+        stop = 0
+    h = (t[n_t - 1] - t[0]) / (n_t - 1) if n_t > 1 else 1.0
+    _first_stage(th, pax, gax, cax, coef, k0, eff0, x, cmu[0], m, S, vary, n_g, k1, aux, d1, daux,
+                 tg, cols, 0, out, sout)
+    n = 0
+    while n < n_t - 1:
+        kk = _step_intervals(cmu, n, n_t, kmax)
+        # keep the start of the step
+        xa[:] = x
+        k1a[:] = k1
+        auxa[:] = aux
+        Sa[:, :] = S
+        d1a[:, :] = d1
+        while True:
+            hs, h6 = _rk4_stages(th, pax, gax, cax, coef, k0, eff0, t, cmu, n, kk, h, m, xa, k1a, Sa,
+                                 d1a, vary, n_g, x, xs, k2, k3, k4, aux_s, Ss, d2, d3, d4, daux, tg)
+            if kk > 1 and m == MODE_FREE and _reaches_stop(xa, x, kk, hs, plim, glim):
+                kk = 1  # a stop inside the long step: find it on the grid
+                continue
+            break
+        _sens_update(S, Sa, h6, d1a, d2, d3, d4)
+        nn = n + kk
+        if m == MODE_FREE and clamp_sens(x, S, plim, glim):
+            m = MODE_STOPPED
+            stop = nn
+        _first_stage(th, pax, gax, cax, coef, k0, eff0, x, cmu[nn], m, S, vary, n_g, k1, aux, d1,
+                     daux, tg, cols, nn, out, sout)
+        _fill_long_step(out, sout, cols, n, kk, hs, xa, x, k1a, k1, auxa, aux, Sa, S, d1a, d1)
+        n = nn
+    return stop
+
+
+@njit(cache=True)
+def simulate_sens_batch(th, pax, gax, cax, coef, k0, t_cat, cmu_cat, offsets, x0s, kmax, vary,
+                        n_ic, cols, out, sout, stops):
+    """All runs for one parameter vector, with sensitivities to the parameters
+    ``vary`` (shared columns 0..n_g-1) and, when ``n_ic`` = 4, to the run's own
+    initial phi, gamma, phi_d, gamma_d (columns n_g..n_g+3; the lags start steady at
+    the initial attitude, so their initial sensitivities are the table's slopes there).
+    ``out`` (N_total, 12), ``sout`` (N_total, len(cols), n_g + n_ic), ``stops`` (n_runs,).
+    """
+    n_g = vary.shape[0]
+    nc = n_g + n_ic
+    S0 = np.zeros((8, nc))
+    tg = np.empty((4, 2))
+    for r in range(offsets.shape[0] - 1):
+        a = offsets[r]
+        b = offsets[r + 1]
+        for i in range(8):
+            for j in range(nc):
+                S0[i, j] = 0.0
+        if n_ic:
+            table_grad(pax, gax, cax, coef, k0, x0s[r, 0], x0s[r, 1], cmu_cat[a], tg)
+            for q in range(2):  # phi0, gamma0
+                S0[q, n_g + q] = 1.0
+                for i in range(4):
+                    S0[4 + i, n_g + q] = tg[i, q]
+            S0[2, n_g + 2] = 1.0
+            S0[3, n_g + 3] = 1.0
+        stops[r] = simulate_sens_into(th, pax, gax, cax, coef, k0, t_cat[a:b], cmu_cat[a:b], x0s[r],
+                                      kmax, S0, vary, cols, out[a:b], sout[a:b])
