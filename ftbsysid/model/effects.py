@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from scipy.signal import lfilter
@@ -212,10 +212,12 @@ class Effects:
         return cls(**vals)
 
     def to_dict(self) -> dict[str, float]:
+        """Mapping field name -> value (units as documented per attribute)."""
         return {f.name: float(getattr(self, f.name)) for f in fields(self)}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "Effects":
+        """Inverse of :meth:`to_dict`; keys that are not fields are ignored."""
         names = {f.name for f in fields(cls)}
         return cls(**{k: float(v) for k, v in d.items() if k in names})
 
@@ -251,7 +253,10 @@ class EffectSpec:
     description: str
 
 
-def _spec(name, fields_, magnitude, ranges, typical, side, description) -> EffectSpec:
+def _spec(name: str, fields_: Sequence[str], magnitude: Sequence[str],
+          ranges: Sequence[tuple[str, float, float]], typical: Sequence[tuple[str, float]],
+          side: str, description: str) -> EffectSpec:
+    """Registry entry with every sequence frozen to a tuple."""
     return EffectSpec(name, tuple(fields_), tuple(magnitude), tuple(ranges), tuple(typical),
                       side, description)
 

@@ -9,7 +9,9 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, fields
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
+
+import numpy as np
 
 #: Unit of every named parameter, for tables and JSON.
 UNITS: dict[str, str] = {
@@ -120,9 +122,11 @@ class ModelParams:
 
     @classmethod
     def names(cls) -> tuple[str, ...]:
+        """Field names in declaration order."""
         return tuple(f.name for f in fields(cls))
 
     def to_dict(self) -> dict[str, float]:
+        """Mapping name -> value (SI units, see ``UNITS``)."""
         return {n: float(getattr(self, n)) for n in self.names()}
 
     @classmethod
@@ -159,6 +163,7 @@ class LinearBlowing:
     D_B: float = 5.05
 
     def to_dict(self) -> dict[str, float]:
+        """Mapping name -> value (units as in ``UNITS``)."""
         return {f.name: float(getattr(self, f.name)) for f in fields(self)}
 
 
@@ -191,7 +196,7 @@ PACKED_NAMES: tuple[str, ...] = FREE_FIT_NAMES + STEP_FIT_NAMES + (
 assert sorted(PACKED_NAMES) == sorted(ModelParams.names()), "PACKED_NAMES out of sync"
 
 
-def pack_params(params: ModelParams) -> "Any":
+def pack_params(params: ModelParams) -> np.ndarray:
     """Flat float64 vector of all parameters in ``PACKED_NAMES`` order (SI units).
 
     Parameters
@@ -204,13 +209,11 @@ def pack_params(params: ModelParams) -> "Any":
     numpy.ndarray
         Shape (len(PACKED_NAMES),) [mixed units, see ``UNITS``].
     """
-    import numpy as np  # local import keeps params.py importable without numpy at hand
-
     return np.array([float(getattr(params, n)) for n in PACKED_NAMES], dtype=np.float64)
 
 
-def unpack_params(theta: "Any") -> ModelParams:
-    """Inverse of :func:`pack_params`."""
+def unpack_params(theta: Sequence[float] | np.ndarray) -> ModelParams:
+    """Inverse of :func:`pack_params`; ``theta`` in ``PACKED_NAMES`` order (SI units)."""
     if len(theta) != len(PACKED_NAMES):
         raise ValueError(f"expected {len(PACKED_NAMES)} values, got {len(theta)}")
     return ModelParams(**{n: float(v) for n, v in zip(PACKED_NAMES, theta)})

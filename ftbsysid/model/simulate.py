@@ -133,6 +133,8 @@ class Trajectory:
 
 
 def _grid(t: Any) -> np.ndarray:
+    """The time grid as contiguous float64 [s]; at least 2 points, strictly increasing and
+    uniform, because RK4 steps and delay histories are on that one spacing."""
     t = np.ascontiguousarray(t, dtype=np.float64).reshape(-1)
     if t.size < 2:
         raise ValueError("the time grid needs at least 2 points")
@@ -146,6 +148,7 @@ def _grid(t: Any) -> np.ndarray:
 
 
 def _input(cmu: Any, n: int) -> np.ndarray:
+    """A finite signal of n samples as contiguous float64 (a scalar is held constant)."""
     c = np.asarray(cmu, dtype=np.float64)
     if c.ndim == 0:
         return np.full(n, float(c))
@@ -158,6 +161,7 @@ def _input(cmu: Any, n: int) -> np.ndarray:
 
 
 def _x10(x0: Any) -> np.ndarray:
+    """The kernel's 10-entry state from the 8 simulator states (or 10 as given)."""
     x = np.asarray(x0, dtype=np.float64).reshape(-1)
     if x.size == 8:
         x = np.concatenate([x, [0.0, 0.0]])  # second-order blowing starts at rest
@@ -167,6 +171,7 @@ def _x10(x0: Any) -> np.ndarray:
 
 
 def _theta(params: ModelParams | np.ndarray) -> np.ndarray:
+    """The packed parameter vector (``PACKED_NAMES`` order) of ``params``."""
     if isinstance(params, ModelParams):
         return pack_params(params)
     th = np.ascontiguousarray(params, dtype=np.float64)
@@ -176,6 +181,7 @@ def _theta(params: ModelParams | np.ndarray) -> np.ndarray:
 
 
 def _eff(effects: Effects | None) -> np.ndarray:
+    """The kernel's effects array (all off for ``None``)."""
     return NO_EFFECTS_ARRAY if effects is None else effects.kernel_array()
 
 

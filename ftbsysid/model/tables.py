@@ -29,7 +29,18 @@ from . import kernel
 
 
 class PackedTables(NamedTuple):
-    """Plain arrays the compiled kernel reads (see ``ftbsysid.model.kernel``)."""
+    """Plain arrays the compiled kernel reads (layout: ``ftbsysid.model.kernel.layout``).
+
+    Attributes
+    ----------
+    phi, gamma, cmu : ndarray
+        Axes [rad], [rad], [-].
+    coef : ndarray
+        (n_phi, n_gamma, n_cmu, 2, 4) node data of M_phi and M_gamma: value [N m],
+        d/dphi, d/dgamma [N m/rad], d2/dphi dgamma [N m/rad^2].
+    k0 : int
+        Index of cmu = 0 on the cmu axis.
+    """
 
     phi: np.ndarray
     gamma: np.ndarray

@@ -151,13 +151,12 @@ def _fine_reference(th, tables, t_cat, c_cat, off, x0s, m=4):
 
 def test_long_steps_within_a_small_fraction_of_the_noise(tables, case) -> None:
     """RK4 steps of up to k intervals with cubic Hermite rows in between, against RK4 at
-    H / 4 (whose own error, ~(1/4)^4 of the 1 ms one, is ~1e-10 rad here).
+    H / 4 (whose own error is (1/4)^4 of the one at H).
 
     Error budget: the global RK4 error and the Hermite interpolation error both scale
     as (kH)^4 (RK4: ~ (kH)^4 |x^(5)| t / 120 per unit time; Hermite: (kH)^4 max|x''''| /
-    384); the fastest mode is the 23 ms blowing lag, kH / tau = 0.35 at k = 8, and at
-    1 ms the measured error is ~1e-10 rad, so k = 8 should give ~8^4 x 1e-10 = 4e-7 rad at
-    most. Demanded: 1 % of the smallest noise sigma of the rig's attitude channels
+    384); the fastest mode is the 23 ms blowing lag, kH / tau = 0.35 at k = 8, so the
+    error at k = 8 is about 8^4 times the one-interval error. Demanded: 1 % of the smallest noise sigma of the rig's attitude channels
     (2e-4 rad, gamma): 2e-6 rad, and the fourth-order scaling between k = 4 and 8 (a
     wrong Hermite weight or slope would make it first or second order)."""
     p, t_cat, c_cat, off, x0s = case
@@ -167,7 +166,7 @@ def test_long_steps_within_a_small_fraction_of_the_noise(tables, case) -> None:
     errs = {}
     for k in (4, 8):
         out, _, st = _run(th, tables, t_cat, c_cat, off, x0s, kmax=k)
-        np.testing.assert_array_equal(st, st1)  # stops found on the grid, as before
+        np.testing.assert_array_equal(st, st1)  # the stops are on the grid rows kmax = 1 finds
         # compare up to the stop of the first run (the fine reference finds it between
         # grid points); after it gamma is at the same stop, phi frozen where it was
         keep = np.ones(t_cat.size, bool)

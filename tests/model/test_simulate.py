@@ -76,6 +76,7 @@ def _reference_rhs(p: ModelParams, static, cmu_of_t):
     return f
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["linear", "quadratic"])
 def test_against_solve_ivp(case: str) -> None:
     """RK4 at 1 kHz vs DOP853 at rtol 1e-11 on the same ODE written independently.
@@ -124,8 +125,8 @@ def test_against_solve_ivp(case: str) -> None:
 def test_rk4_fourth_order() -> None:
     """Halving the step must cut the error by ~16 (classical RK4); checks the stage
     bookkeeping (a wrong stage would fall to order 1 to 3: ratio 2 to 8). At h = 2 ms
-    the lag modes (h / tau ~ 0.1) still add a visible 5th-order term, so the measured
-    ratio is about 22, approaching 16 as h shrinks; the bounds allow for that."""
+    the lag modes (h / tau ~ 0.1) still add a 5th-order term that raises the ratio above
+    16 (it approaches 16 as h shrinks); the bounds allow for that."""
     p = PAPER_TABLE1
     tb = _linear_tables()
     x0 = initial_state(p, tb, 0.05, 0.0, 0.0, 0.5)
