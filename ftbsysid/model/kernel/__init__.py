@@ -23,7 +23,7 @@ from .interp import (
     table_grad,
 )
 from .rhs import (
-    at_stop, attitude, input_at, rhs, rhs_free, static_moments,
+    at_stop, attitude, input_at, rhs, rhs_free, 
 )
 from .integrate import (
     history_at, rk4_update, simulate_batch, simulate_into, stage_point, store_row,
@@ -43,7 +43,7 @@ __all__ = [
     "P_I_MZ", "P_K_G", "P_K_T", "P_PHI_LIMIT", "P_TAU_GAMMA", "P_TAU_L", "P_TAU_N",
     "P_TAU_PHI", "cmu_weights", "eval_points", "eval_table", "hermite_basis",
     "hermite_patch", "hermite_patch3", "table_grad", "at_stop", "attitude", "input_at",
-    "rhs", "rhs_free", "static_moments", "history_at", "rk4_update", "simulate_batch",
+    "rhs", "rhs_free", "history_at", "rk4_update", "simulate_batch",
     "simulate_into", "stage_point", "store_row", "clamp_sens", "hermite_weights",
     "sens_stage", "simulate_sens_batch", "simulate_sens_into", "store_sens",
 ]

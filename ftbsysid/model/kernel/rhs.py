@@ -58,55 +58,43 @@ from .layout import (
 
 
 @njit(cache=True, inline="always")
-def attitude(x, mode, pr_phi, pr_gam, pr_pd, pr_gd):
-    """(phi, gamma, phi_d, gamma_d) the right-hand side sees in ``mode``: the state's,
-    the prescribed one, or the state's attitude at rest (stopped)."""
+def attitude(mode, x0, x1, x2, x3, pr_phi, pr_gam, pr_pd, pr_gd):
+    """(phi, gamma, phi_d, gamma_d) the right-hand side sees in ``mode``: the state's
+    (x0 .. x3), the prescribed one, or the state's attitude at rest (stopped)."""
     if mode == MODE_FREE:
-        return x[0], x[1], x[2], x[3]
+        return x0, x1, x2, x3
     if mode == MODE_PRESCRIBED:
         return pr_phi, pr_gam, pr_pd, pr_gd
-    return x[0], x[1], 0.0, 0.0
+    return x0, x1, 0.0, 0.0
 
 
 @njit(cache=True, inline="always")
-def static_moments(pax, gax, cax, coef, k0, eff, phi, gam, cmu):
-    """(M_phi^AS, M_gamma^AS, F1, F2) [N m] from the tables, with the static
-    extrapolation effect's bend beyond the covered range (zero excess inside)."""
-    mas1, mas2, f1, f2 = eval_table(pax, gax, cax, coef, k0, phi, gam, cmu)
-    if eff[E_BEND_PHI] != 0.0:
-        e = phi - min(max(phi, pax[0]), pax[pax.shape[0] - 1])
-        mas1 += eff[E_BEND_PHI] * e * abs(e)
-    if eff[E_BEND_GAMMA] != 0.0:
-        e = gam - min(max(gam, gax[0]), gax[gax.shape[0] - 1])
-        mas2 += eff[E_BEND_GAMMA] * e * abs(e)
-    return mas1, mas2, f1, f2
+def _bend(m, v, lo, hi, k):
+    """Static moment m plus the static extrapolation bend k e |e|, with e the excess of
+    v beyond [lo, hi] (zero inside)."""
+    if k != 0.0:
+        e = v - min(max(v, lo), hi)
+        m += k * e * abs(e)
+    return m
 
 
 @njit(cache=True, inline="always")
-def _lag_rates(th, eff, x, pd, gd, l1, l2, z1, z2, mas1, mas2, f1, f2, dx):
-    """Derivatives dx[4..9] of the lags: static moments (with the hysteresis effect's
-    direction-dependent time constants) and blowing increments (first order, or the
-    second-order response when its frequency is set)."""
-    tphi = th[P_TAU_PHI]
-    tgam = th[P_TAU_GAMMA]
-    if eff[E_HYST_PHI] != 0.0:
-        tphi = tphi * (1.0 + eff[E_HYST_PHI] * 0.5 * (1.0 - math.tanh(pd / eff[E_HYST_V])))
-    if eff[E_HYST_GAMMA] != 0.0:
-        tgam = tgam * (1.0 + eff[E_HYST_GAMMA] * 0.5 * (1.0 - math.tanh(gd / eff[E_HYST_V])))
-    dx[4] = (mas1 - l1) / tphi
-    dx[5] = (mas2 - l2) / tgam
-    wn = eff[E_BLOW_WN]
+def _lag_time(tau, hyst, rate, vscale):
+    """Time constant of a static-moment lag, longer by the factor 1 + hyst while the
+    attitude decreases (smoothed step of the rate, the hysteresis effect)."""
+    if hyst != 0.0:
+        tau = tau * (1.0 + hyst * 0.5 * (1.0 - math.tanh(rate / vscale)))
+    return tau
+
+
+@njit(cache=True, inline="always")
+def _blowing_rates(f1, f2, z1, z2, z1d, z2d, tl, tn, wn, zz):
+    """Derivatives of (zeta1, zeta2, zeta1_d, zeta2_d): first-order lags tl, tn, or the
+    second-order response of natural frequency wn and damping ratio zz when wn > 0."""
     if wn > 0.0:
-        zz = eff[E_BLOW_DAMPING]
-        dx[6] = x[8]
-        dx[7] = x[9]
-        dx[8] = wn * wn * (f1 - z1) - 2.0 * zz * wn * x[8]
-        dx[9] = wn * wn * (f2 - z2) - 2.0 * zz * wn * x[9]
-    else:
-        dx[6] = (f1 - z1) / th[P_TAU_L]
-        dx[7] = (f2 - z2) / th[P_TAU_N]
-        dx[8] = 0.0
-        dx[9] = 0.0
+        return (z1d, z2d, wn * wn * (f1 - z1) - 2.0 * zz * wn * z1d,
+                wn * wn * (f2 - z2) - 2.0 * zz * wn * z2d)
+    return (f1 - z1) / tl, (f2 - z2) / tn, 0.0, 0.0
 
 
 @njit(cache=True, inline="always")
@@ -169,16 +157,27 @@ def rhs(th, pax, gax, cax, coef, k0, eff, x, cmu, mode,
     ``gdd_del`` are the delayed gamma and gamma_dd of the cancellation, used when
     ``use_delay``.
     """
-    phi, gam, pd, gd = attitude(x, mode, pr_phi, pr_gam, pr_pd, pr_gd)
+    phi, gam, pd, gd = attitude(mode, x[0], x[1], x[2], x[3], pr_phi, pr_gam, pr_pd, pr_gd)
     l1 = x[4]
     l2 = x[5]
     z1 = x[6]
     z2 = x[7]
-    mas1, mas2, f1, f2 = static_moments(pax, gax, cax, coef, k0, eff, phi, gam, cmu)
+    mas1, mas2, f1, f2 = eval_table(pax, gax, cax, coef, k0, phi, gam, cmu)
+    mas1 = _bend(mas1, phi, pax[0], pax[pax.shape[0] - 1], eff[E_BEND_PHI])
+    mas2 = _bend(mas2, gam, gax[0], gax[gax.shape[0] - 1], eff[E_BEND_GAMMA])
     acmu = abs(cmu)
     c_pd = th[P_C_PD] + eff[E_DCPD] * acmu
     d_gd = th[P_D_GD] + eff[E_DDGD] * acmu
-    _lag_rates(th, eff, x, pd, gd, l1, l2, z1, z2, mas1, mas2, f1, f2, dx)
+    c_gd = th[P_C_GD]
+    d_pd = th[P_D_PD]
+    c_pdd = th[P_C_PDD]
+    d_gdd = th[P_D_GDD]
+    tphi = _lag_time(th[P_TAU_PHI], eff[E_HYST_PHI], pd, eff[E_HYST_V])
+    tgam = _lag_time(th[P_TAU_GAMMA], eff[E_HYST_GAMMA], gd, eff[E_HYST_V])
+    dx[4] = (mas1 - l1) / tphi
+    dx[5] = (mas2 - l2) / tgam
+    dx[6], dx[7], dx[8], dx[9] = _blowing_rates(f1, f2, z1, z2, x[8], x[9], th[P_TAU_L], th[P_TAU_N],
+                                                eff[E_BLOW_WN], eff[E_BLOW_DAMPING])
     if mode == MODE_FREE:
         pdd, gdd = _free_accelerations(th, eff, phi, gam, pd, gd, l1, l2, z1, z2, c_pd, d_gd,
                                        g_del, gdd_del, use_delay)
@@ -199,8 +198,8 @@ def rhs(th, pax, gax, cax, coef, k0, eff, x, cmu, mode,
         dx[3] = 0.0
     aux[0] = pdd
     aux[1] = gdd
-    aux[2] = l1 + z1 + c_pd * pd + th[P_C_GD] * gd + th[P_C_PDD] * pdd
-    aux[3] = l2 + z2 + th[P_D_PD] * pd + d_gd * gd + th[P_D_GDD] * gdd
+    aux[2] = l1 + z1 + c_pd * pd + c_gd * gd + c_pdd * pdd
+    aux[3] = l2 + z2 + d_pd * pd + d_gd * gd + d_gdd * gdd
 
 
 @njit(cache=True)

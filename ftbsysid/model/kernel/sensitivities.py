@@ -90,31 +90,26 @@ def _motion_partials(th, phi, pd, gd):
 
 
 @njit(cache=True, inline="always")
-def _lag_sens(th, x, S, tg, j, pi, mas1, mas2, f1, f2, dS):
-    """Rows 4 to 7 of dS column j: the four lags, with the direct term of a varied
-    time constant (``pi`` its packed index, -1 for no parameter)."""
-    tphi = th[P_TAU_PHI]
-    tgam = th[P_TAU_GAMMA]
-    tl = th[P_TAU_L]
-    tn = th[P_TAU_N]
-    dphi = S[0, j]
-    dgam = S[1, j]
-    e4 = (tg[0, 0] * dphi + tg[0, 1] * dgam - S[4, j]) / tphi
-    e5 = (tg[1, 0] * dphi + tg[1, 1] * dgam - S[5, j]) / tgam
-    e6 = (tg[2, 0] * dphi + tg[2, 1] * dgam - S[6, j]) / tl
-    e7 = (tg[3, 0] * dphi + tg[3, 1] * dgam - S[7, j]) / tn
+def _lag_sens(pi, dphi, dgam, dl1, dl2, dz1, dz2, tgv, taus, lag_in):
+    """Rows 4 to 7 of a dS column: the four lags along (dphi, dgam, dl1 .. dz2), with the
+    direct term of a varied time constant (``pi`` its packed index, -1 for none).
+    ``tgv`` is the table gradient ``tg`` row by row, ``taus`` the four time constants,
+    ``lag_in`` the four lag inputs minus states (M^AS - lambda, F - zeta)."""
+    g00, g01, g10, g11, g20, g21, g30, g31 = tgv
+    tphi, tgam, tl, tn = taus
+    e4 = (g00 * dphi + g01 * dgam - dl1) / tphi
+    e5 = (g10 * dphi + g11 * dgam - dl2) / tgam
+    e6 = (g20 * dphi + g21 * dgam - dz1) / tl
+    e7 = (g30 * dphi + g31 * dgam - dz2) / tn
     if pi == P_TAU_PHI:
-        e4 -= (mas1 - x[4]) / (tphi * tphi)
+        e4 -= lag_in[0] / (tphi * tphi)
     elif pi == P_TAU_GAMMA:
-        e5 -= (mas2 - x[5]) / (tgam * tgam)
+        e5 -= lag_in[1] / (tgam * tgam)
     elif pi == P_TAU_L:
-        e6 -= (f1 - x[6]) / (tl * tl)
+        e6 -= lag_in[2] / (tl * tl)
     elif pi == P_TAU_N:
-        e7 -= (f2 - x[7]) / (tn * tn)
-    dS[4, j] = e4
-    dS[5, j] = e5
-    dS[6, j] = e6
-    dS[7, j] = e7
+        e7 -= lag_in[3] / (tn * tn)
+    return e4, e5, e6, e7
 
 
 @njit(cache=True, inline="always")
@@ -163,16 +158,13 @@ def _direct_terms(pi, pd, gd, pdd, gdd, pt):
 
 
 @njit(cache=True, inline="always")
-def _accel_sens(pt, S, j, pdd, gdd, dr1, dr2, da11, da12, da22):
-    """Derivatives (dphi_dd, dgamma_dd) along column j: the 2 x 2 system differentiated,
-    the direct terms (dr1 .. da22) plus the state partials times S[:, j]."""
+def _accel_sens(pt, dphi, dpd, dgd, dl1, dl2, dz1, dz2, pdd, gdd, dr1, dr2, da11, da12, da22):
+    """Derivatives (dphi_dd, dgamma_dd) along one column: the 2 x 2 system differentiated,
+    the direct terms (dr1 .. da22) plus the state partials times the column."""
     (_, _, _, a11, a12, a22, det, r1_phi, r2_phi, r1_pd, r1_gd, r2_pd, r2_gd,
      a12_phi, a22_phi) = pt
-    dphi = S[0, j]
-    dpd = S[2, j]
-    dgd = S[3, j]
-    dr1 += S[4, j] + S[6, j] + r1_phi * dphi + r1_pd * dpd + r1_gd * dgd
-    dr2 += S[5, j] + S[7, j] + r2_phi * dphi + r2_pd * dpd + r2_gd * dgd
+    dr1 += dl1 + dz1 + r1_phi * dphi + r1_pd * dpd + r1_gd * dgd
+    dr2 += dl2 + dz2 + r2_phi * dphi + r2_pd * dpd + r2_gd * dgd
     da12 += a12_phi * dphi
     da22 += a22_phi * dphi
     q1 = dr1 - (da11 * pdd + da12 * gdd)
@@ -183,14 +175,12 @@ def _accel_sens(pt, S, j, pdd, gdd, dr1, dr2, da11, da12, da22):
 
 
 @njit(cache=True, inline="always")
-def _aux_sens(th, S, j, dpdd, dgdd, dm1, dm2, daux):
-    """Column j of daux: d(phi_dd, gamma_dd, M_phi_A, M_gamma_A)."""
-    daux[0, j] = dpdd
-    daux[1, j] = dgdd
-    daux[2, j] = (S[4, j] + S[6, j] + th[P_C_PD] * S[2, j] + th[P_C_GD] * S[3, j]
-                  + th[P_C_PDD] * dpdd + dm1)
-    daux[3, j] = (S[5, j] + S[7, j] + th[P_D_PD] * S[2, j] + th[P_D_GD] * S[3, j]
-                  + th[P_D_GDD] * dgdd + dm2)
+def _moment_sens(dmp, dpd, dgd, dl1, dl2, dz1, dz2, dpdd, dgdd, dm1, dm2):
+    """Derivatives of (M_phi_A, M_gamma_A) along one column; ``dmp`` the damping and
+    apparent-mass parameters (C_pd, C_gd, C_pdd, D_pd, D_gd, D_gdd)."""
+    c_pd, c_gd, c_pdd, d_pd, d_gd, d_gdd = dmp
+    return (dl1 + dz1 + c_pd * dpd + c_gd * dgd + c_pdd * dpdd + dm1,
+            dl2 + dz2 + d_pd * dpd + d_gd * dgd + d_gdd * dgdd + dm2)
 
 
 @njit(cache=True)
@@ -207,17 +197,25 @@ def sens_stage(th, pax, gax, cax, coef, k0, x, cmu, mode, S, vary, n_g, aux, dS,
     mas1 = mas2 = f1 = f2 = 0.0
     if _needs_lag_values(vary, n_g):
         mas1, mas2, f1, f2 = eval_table(pax, gax, cax, coef, k0, x[0], x[1], cmu)
+    tgv = (tg[0, 0], tg[0, 1], tg[1, 0], tg[1, 1], tg[2, 0], tg[2, 1], tg[3, 0], tg[3, 1])
+    taus = (th[P_TAU_PHI], th[P_TAU_GAMMA], th[P_TAU_L], th[P_TAU_N])
+    lag_in = (mas1 - x[4], mas2 - x[5], f1 - x[6], f2 - x[7])
+    dmp = (th[P_C_PD], th[P_C_GD], th[P_C_PDD], th[P_D_PD], th[P_D_GD], th[P_D_GDD])
     pdd = aux[0]
     gdd = aux[1]
     pt = _motion_partials(th, x[0], pd, gd)
     for j in range(S.shape[1]):
+        dphi, dgam, dpd, dgd = S[0, j], S[1, j], S[2, j], S[3, j]
+        dl1, dl2, dz1, dz2 = S[4, j], S[5, j], S[6, j], S[7, j]
         pi = vary[j] if j < n_g else -1
-        _lag_sens(th, x, S, tg, j, pi, mas1, mas2, f1, f2, dS)
+        dS[4, j], dS[5, j], dS[6, j], dS[7, j] = _lag_sens(pi, dphi, dgam, dl1, dl2, dz1, dz2,
+                                                           tgv, taus, lag_in)
         dr1, dr2, da11, da12, da22, dm1, dm2 = _direct_terms(pi, pd, gd, pdd, gdd, pt)
         if free:
-            dpdd, dgdd = _accel_sens(pt, S, j, pdd, gdd, dr1, dr2, da11, da12, da22)
-            dS[0, j] = S[2, j]
-            dS[1, j] = S[3, j]
+            dpdd, dgdd = _accel_sens(pt, dphi, dpd, dgd, dl1, dl2, dz1, dz2, pdd, gdd,
+                                     dr1, dr2, da11, da12, da22)
+            dS[0, j] = dpd
+            dS[1, j] = dgd
         else:
             dpdd = 0.0
             dgdd = 0.0
@@ -226,7 +224,10 @@ def sens_stage(th, pax, gax, cax, coef, k0, x, cmu, mode, S, vary, n_g, aux, dS,
         dS[2, j] = dpdd
         dS[3, j] = dgdd
         if want_aux:
-            _aux_sens(th, S, j, dpdd, dgdd, dm1, dm2, daux)
+            daux[0, j] = dpdd
+            daux[1, j] = dgdd
+            daux[2, j], daux[3, j] = _moment_sens(dmp, dpd, dgd, dl1, dl2, dz1, dz2, dpdd, dgdd,
+                                                  dm1, dm2)
 
 
 @njit(cache=True)
@@ -318,7 +319,7 @@ def _reaches_stop(xa, x, kk, hs, plim, glim):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _first_stage(th, pax, gax, cax, coef, k0, eff0, x, c, m, S, vary, n_g, k1, aux, d1, daux, tg,
                  cols, row, out, sout):
     """Stage 1 at grid row ``row`` (also the next step's first stage): k1, aux and d1,
@@ -333,7 +334,7 @@ def _first_stage(th, pax, gax, cax, coef, k0, eff0, x, c, m, S, vary, n_g, k1, a
     store_row(out, row, x, aux)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _later_stage(th, pax, gax, cax, coef, k0, eff0, xa, kp, hc, c, m, Sa, dp, vary, n_g,
                  xs, k, aux_s, Ss, d, daux, tg):
     """RK4 stage at xs = xa + hc kp (and Ss = Sa + hc dp): k and, with sensitivities, d."""
@@ -345,6 +346,21 @@ def _later_stage(th, pax, gax, cax, coef, k0, eff0, xa, kp, hc, c, m, Sa, dp, va
             for j in range(Sa.shape[1]):
                 Ss[i, j] = Sa[i, j] + hc * dp[i, j]
         sens_stage(th, pax, gax, cax, coef, k0, xs, c, m, Ss, vary, n_g, aux_s, d, daux, False, tg)
+
+
+@njit(cache=True, inline="always")
+def _keep_start(x, k1, aux, S, d1, xa, k1a, auxa, Sa, d1a):
+    """Copy the start of a step (state, stage 1, auxiliaries, sensitivities and their
+    stage 1) into xa, k1a, auxa, Sa, d1a, for the stages and a possible retry."""
+    for i in range(N_STATE):
+        xa[i] = x[i]
+        k1a[i] = k1[i]
+    for i in range(4):
+        auxa[i] = aux[i]
+    for i in range(8):
+        for j in range(S.shape[1]):
+            Sa[i, j] = S[i, j]
+            d1a[i, j] = d1[i, j]
 
 
 @njit(cache=True)
@@ -468,11 +484,7 @@ def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, 
     while n < n_t - 1:
         kk = _step_intervals(cmu, n, n_t, kmax)
         # keep the start of the step
-        xa[:] = x
-        k1a[:] = k1
-        auxa[:] = aux
-        Sa[:, :] = S
-        d1a[:, :] = d1
+        _keep_start(x, k1, aux, S, d1, xa, k1a, auxa, Sa, d1a)
         while True:
             hs, h6 = _rk4_stages(th, pax, gax, cax, coef, k0, eff0, t, cmu, n, kk, h, m, xa, k1a, Sa,
                                  d1a, vary, n_g, x, xs, k2, k3, k4, aux_s, Ss, d2, d3, d4, daux, tg)
