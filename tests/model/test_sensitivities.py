@@ -156,9 +156,10 @@ def test_long_steps_within_a_small_fraction_of_the_noise(tables, case) -> None:
     Error budget: the global RK4 error and the Hermite interpolation error both scale
     as (kH)^4 (RK4: ~ (kH)^4 |x^(5)| t / 120 per unit time; Hermite: (kH)^4 max|x''''| /
     384); the fastest mode is the 23 ms blowing lag, kH / tau = 0.35 at k = 8, so the
-    error at k = 8 is about 8^4 times the one-interval error. Demanded: 1 % of the smallest noise sigma of the rig's attitude channels
-    (2e-4 rad, gamma): 2e-6 rad, and the fourth-order scaling between k = 4 and 8 (a
-    wrong Hermite weight or slope would make it first or second order)."""
+    error at k = 8 is about 8^4 times the one-interval error. Demanded: 1 % of the
+    smallest noise sigma of the rig's attitude channels (2e-4 rad, gamma): 2e-6 rad, and
+    the fourth-order scaling between k = 4 and 8 (a wrong Hermite weight or slope would
+    make it first or second order)."""
     p, t_cat, c_cat, off, x0s = case
     th = pack_params(p)
     ref = _fine_reference(th, tables, t_cat, c_cat, off, x0s)

@@ -6,6 +6,11 @@ dependency order: :mod:`.layout` (indices of the parameter, effect, state and ou
 arrays, the run modes), :mod:`.interp` (the tables' interpolant and its gradient),
 :mod:`.rhs` (the right-hand side, the inputs, the stops), :mod:`.integrate` (RK4 on the
 grid, one run or a batch) and :mod:`.sensitivities` (forward sensitivities, long steps).
+
+numba's cache checks only the file of the function it compiled, and a caller's cached
+code contains its compiled callees: after editing one module here, delete the
+package's ``__pycache__`` (and that of any compiled caller elsewhere) so that no caller
+keeps the old callee.
 """
 
 from __future__ import annotations

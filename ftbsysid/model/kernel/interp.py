@@ -107,10 +107,14 @@ def eval_points(pax, gax, cax, coef, k0, p, g, c, out):
         k, kk, w = cmu_weights(cax, c[n])
         m1, m2, f1, f2 = eval_table(pax, gax, cax, coef, k0, p[n], g[n], c[n])
         for q in range(2):
-            dp = ((1.0 - w) * hermite_patch(coef, k, q, i0, i1, j0, j1, pd0, pd1, pe0, pe1, ga0, ga1, gb0, gb1)
-                  + w * hermite_patch(coef, kk, q, i0, i1, j0, j1, pd0, pd1, pe0, pe1, ga0, ga1, gb0, gb1))
-            dg = ((1.0 - w) * hermite_patch(coef, k, q, i0, i1, j0, j1, pa0, pa1, pb0, pb1, gd0, gd1, ge0, ge1)
-                  + w * hermite_patch(coef, kk, q, i0, i1, j0, j1, pa0, pa1, pb0, pb1, gd0, gd1, ge0, ge1))
+            dp = ((1.0 - w) * hermite_patch(coef, k, q, i0, i1, j0, j1, pd0, pd1, pe0, pe1,
+                                            ga0, ga1, gb0, gb1)
+                  + w * hermite_patch(coef, kk, q, i0, i1, j0, j1, pd0, pd1, pe0, pe1,
+                                      ga0, ga1, gb0, gb1))
+            dg = ((1.0 - w) * hermite_patch(coef, k, q, i0, i1, j0, j1, pa0, pa1, pb0, pb1,
+                                            gd0, gd1, ge0, ge1)
+                  + w * hermite_patch(coef, kk, q, i0, i1, j0, j1, pa0, pa1, pb0, pb1,
+                                      gd0, gd1, ge0, ge1))
             out[n, 2 + 2 * q] = dp
             out[n, 3 + 2 * q] = dg
         out[n, 0] = m1 + f1
