@@ -499,7 +499,8 @@ def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, 
             stop = nn
         _first_stage(th, pax, gax, cax, coef, k0, eff0, x, cmu[nn], m, S, vary, n_g, k1, aux, d1,
                      daux, tg, cols, nn, out, sout)
-        _fill_long_step(out, sout, cols, n, kk, hs, xa, x, k1a, k1, auxa, aux, Sa, S, d1a, d1)
+        if kk > 1:
+            _fill_long_step(out, sout, cols, n, kk, hs, xa, x, k1a, k1, auxa, aux, Sa, S, d1a, d1)
         n = nn
     return stop
 
