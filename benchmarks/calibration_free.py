@@ -23,7 +23,7 @@ Usage::
     python benchmarks/calibration_free.py --mode estimated-tables --realisations 8 --workers 2
     python benchmarks/calibration_free.py --realisations 200 --scheduler tcp://host:8786
 
-Each fit takes about 5-15 s. BLAS / numba threads are limited to one per worker. The
+BLAS / numba threads are limited to one per worker, because the workers share the cores. The
 realisations run through :class:`ftbsysid.parallel.Executor`: serially, on ``--workers``
 local Dask processes, or on a Dask cluster (``--scheduler``); the results do not depend
 on which (each realisation is seeded).

@@ -169,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
 
     # -- the toolkit, counting simulated samples
     count = {"samples": 0, "sens": 0}
-    sim0, run0, pass0 = ff.OutputErrorProblem.simulate, ff.OutputErrorProblem.simulate_run, ff.OutputErrorProblem._sens_pass
+    sim0, run0, pass0 = ff.OutputErrorProblem.simulate, ff.OutputErrorProblem.simulate_run, ff.OutputErrorProblem.sens_pass
 
     def sim(self, thetas, pk, x0s):
         count["samples"] += thetas.shape[0] * self.t_cat.size
@@ -184,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
         count["sens"] += bool(sens)
         return pass0(self, th, pk, x0s, sens, kmax)
 
-    ff.OutputErrorProblem.simulate, ff.OutputErrorProblem.simulate_run, ff.OutputErrorProblem._sens_pass = sim, simrun, senspass
+    ff.OutputErrorProblem.simulate, ff.OutputErrorProblem.simulate_run, ff.OutputErrorProblem.sens_pass = sim, simrun, senspass
     # clock_offsets=False: the reference has no per-run clock offset of gamma, so
     # neither may the toolkit (same unknowns, same model)
     single = {"starts": 1, "horizons": (1.0,), "refine_static": False, "divergence": False, "clock_offsets": False}
@@ -207,12 +207,12 @@ def main(argv: list[str] | None = None) -> int:
     # the earlier numerics, timed in this run for the record: finite-difference Jacobian
     # (no forward sensitivities) and/or RK4 on the sample grid (kmax 1)
     variants = {}
-    analytic0, kmax0 = ff.OutputErrorProblem.analytic, ff._KMAX
+    analytic0, kmax0 = ff.OutputErrorProblem.analytic, ff.problem.KMAX
     for label, fd, kmax in (("FD Jacobian, RK4 on the sample grid (before)", True, 1),
                             ("sensitivities, RK4 on the sample grid", False, 1)):
         if not args.variants:
             break
-        ff._KMAX = kmax
+        ff.problem.KMAX = kmax
         if fd:
             ff.OutputErrorProblem.analytic = lambda self: False
         vt = []
@@ -222,11 +222,11 @@ def main(argv: list[str] | None = None) -> int:
             rv = toolkit(**single)
             vt.append(time.perf_counter() - t1)
         variants[label] = (statistics.median(vt), count["samples"] / n_total, count["sens"], rv)
-        ff.OutputErrorProblem.analytic, ff._KMAX = analytic0, kmax0
+        ff.OutputErrorProblem.analytic, ff.problem.KMAX = analytic0, kmax0
     t1 = time.perf_counter()
     res_default = toolkit(divergence=False, refine_static=False, clock_offsets=False)
     t_default = time.perf_counter() - t1
-    ff.OutputErrorProblem.simulate, ff.OutputErrorProblem.simulate_run, ff.OutputErrorProblem._sens_pass = sim0, run0, pass0
+    ff.OutputErrorProblem.simulate, ff.OutputErrorProblem.simulate_run, ff.OutputErrorProblem.sens_pass = sim0, run0, pass0
 
     # -- the reference, from the toolkit's starting values and with its bounds
     base = ff.base_params_from_run(camp.free[0], **lags)

@@ -16,7 +16,9 @@ import ftbsysid
 from ftbsysid.datasets import CampaignSpec, load_truth, make_campaign
 from ftbsysid.datasets.presets import FREE_ONLY_PLAN, OFF_PAPER_MODEL
 from ftbsysid.fits.free import FreeFit, FreeFitError
+from ftbsysid.fits.result import ResultView
 from ftbsysid.model.params import FREE_FIT_NAMES
+
 
 def _fit(folder, **kw):
     truth = load_truth(folder)
@@ -49,6 +51,7 @@ def stable(tmp_path_factory):
     return _fit(out)
 
 
+@pytest.mark.slow
 def test_estimates_within_3_sigma(unstable):
     res, truth = unstable
     assert res.result.fit.converged
@@ -59,6 +62,7 @@ def test_estimates_within_3_sigma(unstable):
         assert abs(e.value - true) < 3 * e.stderr, f"{n}: {e.value:.4g} vs {true:.4g} +- {e.stderr:.3g}"
 
 
+@pytest.mark.slow
 def test_residuals_at_noise_floor(unstable):
     """The output-error residual of a correct model is the potentiometer noise:
     0.02 deg = 3.5e-4 rad on phi, 2.5e-4 rad on gamma (two 2 kHz samples averaged)."""
@@ -67,6 +71,7 @@ def test_residuals_at_noise_floor(unstable):
     assert rms["phi"] < 1.2 * 3.49e-4 and rms["gamma"] < 1.2 * 2.47e-4
 
 
+@pytest.mark.slow
 def test_json_schema(unstable):
     res, _ = unstable
     d = res.to_dict()
@@ -75,11 +80,12 @@ def test_json_schema(unstable):
         p = d["parameters"][n]
         assert {"value", "stderr", "unit", "stderr_white"} <= set(p)
     assert d["correlation"]["names"] == list(res.names)
-    assert {"cost", "rms", "iterations", "converged", "warnings"} <= set(d["fit"])
+    assert {"cost", "rms", "iterations", "converged", "warnings", "chisqr", "nvarys", "aic", "bic"} <= set(d["fit"])
     assert {"package", "version", "inputs", "command"} <= set(d["provenance"])
     assert len(d["provenance"]["inputs"][0]["sha256"]) == 64
 
 
+@pytest.mark.slow
 def test_divergence_predicted_on_unstable_truth(unstable):
     """Truth with Table 2's static derivatives: eigenvalue about +2.4 1/s; every free run
     reached its stop, and the fitted model's simulations must reach it within 20 %."""
@@ -91,6 +97,7 @@ def test_divergence_predicted_on_unstable_truth(unstable):
         assert r["t_stop_measured"] is not None and r["agrees"], r
 
 
+@pytest.mark.slow
 def test_divergence_not_predicted_on_stable_truth(stable):
     res, truth = stable
     assert truth.derived["max_real_eigenvalue"] < 0
@@ -100,6 +107,7 @@ def test_divergence_not_predicted_on_stable_truth(stable):
     assert all(r["t_stop_measured"] is None and r["t_stop_predicted"] is None for r in div["per_run"])
 
 
+@pytest.mark.slow
 def test_fixed_parameter_stays_fixed(unstable, tmp_path):
     """Any parameter can be fixed: D_gdd held at a value stays there exactly and is
     reported as fixed (lmfit-style settings mapping)."""
@@ -108,6 +116,31 @@ def test_fixed_parameter_stays_fixed(unstable, tmp_path):
     res, _ = _fit(folder, params={"D_gdd": {"value": -1.0e-3, "vary": False}}, divergence=False)
     assert "D_gdd" not in res.names
     assert res.params.D_gdd == -1.0e-3
+
+
+def test_fit_sets_result_and_the_common_surface(small_campaign):
+    """``fit`` returns its result and keeps it as ``result_``; the result shows the
+    common surface, with chisqr the minimised sum of squares (2 x cost) and nvarys every
+    unknown varied (globals, four initial conditions per run, clock offsets)."""
+    truth = load_truth(small_campaign)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        camp = ftbsysid.load_campaign(small_campaign)
+    m = truth.spec.model
+    est = FreeFit(starts=1, horizons=(1.0,), divergence=False, refine_static=False, max_nfev=20)
+    res = est.fit(camp, truth.tables(), blowing={"tau_l": m.tau_l, "tau_n": m.tau_n})
+    assert est.result_ is res and isinstance(res, ResultView)
+    n_runs = len(camp.free)
+    fit = res.result.fit
+    assert fit.n_runs == n_runs
+    assert fit.chisqr == 2.0 * fit.cost and res.chisqr == fit.chisqr
+    assert res.nvarys == len(res.names) + 4 * n_runs + n_runs
+    assert res.nfree == fit.n_data - res.nvarys
+    assert set(res.stderr) == set(res.parameters) and res.stderr["tau_l"] is None
+    for n in res.names:
+        assert res.stderr[n] == res.parameters[n].stderr > 0
+    assert res.value("C_pd") == res.params.C_pd
+    assert res.correlation[0] == res.names
 
 
 def test_refuses_non_free_runs(small_campaign):
@@ -119,12 +152,13 @@ def test_refuses_non_free_runs(small_campaign):
         FreeFit().fit(camp.static, truth.tables())
 
 
+@pytest.mark.slow
 def test_second_start_escapes_a_local_minimum(tmp_path):
     """Seed 129 of the calibration study: from the equation-error start alone the fit
-    settles in a local minimum (tau_gamma about 6 ms for a truth of 30 ms, cost higher by
-    about 150); the generic second start finds the lower minimum, near the truth.
-    (Measured without the clock-offset nuisances, which change the path of the
-    optimiser: with them this seed happens to reach the right minimum from one start.)"""
+    settles in a local minimum (tau_gamma far below its truth of 30 ms); the generic
+    second start finds the lower minimum, near the truth. Without the clock-offset
+    nuisances, because they change the optimiser's path and with it which minimum one
+    start reaches."""
     make_campaign(tmp_path, seed=129, spec=CampaignSpec().updated({"model": OFF_PAPER_MODEL, "plan": FREE_ONLY_PLAN}),
                   truth_series=False)
     one, truth = _fit(tmp_path, starts=1, divergence=False, clock_offsets=False)

@@ -1,6 +1,6 @@
 """How the free fit treats the static tables' uncertainty modes (no simulation needed).
 
-The table modes carry the prior N(0, I) on their coefficients; ``_informed_rotation``
+The table modes carry the prior N(0, I) on their coefficients; ``informed_rotation``
 turns them, by an orthogonal matrix, onto the directions the data inform. An orthogonal
 rotation V keeps the prior: sum_j m'_j m'_j^T = M V V^T M^T = M M^T for the node
 covariance the modes stand for, so nothing is lost or added; and when only two
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ftbsysid.fits.free import LIS_THRESHOLD, _informed_rotation, _lead_and_tail
+from ftbsysid.fits.free import LIS_THRESHOLD, informed_rotation, lead_and_tail
 
 
 class _Linear:
@@ -44,7 +44,7 @@ def test_rotation_keeps_the_prior_and_refines_what_the_data_see():
     J[:, 1, :] = 3.0 * np.outer(rng.standard_normal(N), b)
     prob = _Linear(J, n_z=4)
     x = np.concatenate([[1.0, 2.0, 3.0], rng.standard_normal(4), [0.1, 0.2]])
-    rotated, r, x_rot, info = _informed_rotation(prob, x, modes)
+    rotated, r, x_rot, info = informed_rotation(prob, x, modes)
     assert r == 2 and info["largest_propagated"] < LIS_THRESHOLD
     # the prior is kept: same node covariance from the rotated modes
     M = np.stack([np.concatenate([p.ravel(), g.ravel()]) for p, g in modes], axis=1)
@@ -68,7 +68,7 @@ def test_leading_modes_of_each_channel_come_first():
             self.channel, self.i = c, i
 
     modes = [M("M_phi", i) for i in range(5)] + [M("M_gamma", i) for i in range(4)]
-    out, n = _lead_and_tail(modes, 2)
+    out, n = lead_and_tail(modes, 2)
     assert n == 4
     assert [(m.channel, m.i) for m in out[:4]] == [("M_phi", 0), ("M_phi", 1), ("M_gamma", 0), ("M_gamma", 1)]
     assert {(m.channel, m.i) for m in out} == {(m.channel, m.i) for m in modes}

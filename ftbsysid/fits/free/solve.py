@@ -1,0 +1,93 @@
+"""The optimiser of the free fit: Levenberg-Marquardt, continued over horizons and starts.
+
+Divergent motion makes the output-error cost multimodal: each start first fits the
+first part of every run (where the model cannot yet run away), then the whole of it;
+of several starts the lowest minimum wins and the others are kept for the warnings.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+from ftbsysid.fits.free.data import FreeRunData
+from ftbsysid.fits.free.problem import OutputErrorProblem
+from ftbsysid.fits.free.starts import Bounds
+
+
+def solve(prob: OutputErrorProblem, x0: np.ndarray, bounds: Bounds, max_nfev: int, ftol: float = 1e-12) -> Any:
+    """Minimise ``prob.residual`` from ``x0``.
+
+    Levenberg-Marquardt (MINPACK) follows the narrow valleys of these fits far better
+    than the trust-region reflective method; the bounds (positive lags, positive
+    effective inertias) are rarely active, and when LM ends outside them the bounded
+    trust-region method takes over from the clipped point.
+
+    Parameters
+    ----------
+    prob : OutputErrorProblem
+    x0 : ndarray
+        Start.
+    bounds : Bounds
+        Bounds, scales and difference steps of x.
+    max_nfev : int
+        Iteration limit.
+    ftol : float
+        Relative cost change at which to stop.
+
+    Returns
+    -------
+    scipy.optimize.OptimizeResult
+    """
+    from scipy.optimize import least_squares
+
+    steps, scale = bounds.steps, bounds.scale
+    lo = np.asarray(bounds.lo, float)
+    hi = np.asarray(bounds.hi, float)
+    sol = least_squares(prob.residual, x0, jac=lambda v: prob.jac(v, steps), method="lm", x_scale=scale,
+                        max_nfev=max_nfev, ftol=ftol, xtol=1e-12, gtol=1e-12)
+    if np.all(sol.x > lo) and np.all(sol.x < hi):
+        return sol
+    xc = np.clip(sol.x, lo + 1e-9 * scale, hi - 1e-9 * scale)
+    return least_squares(prob.residual, xc, jac=lambda v: prob.jac(v, steps), bounds=(lo, hi), x_scale=scale,
+                         method="trf", max_nfev=max_nfev, ftol=ftol, xtol=1e-12, gtol=1e-12)
+
+
+def minimise(make_problem: Callable[[list[FreeRunData]], OutputErrorProblem], prob: OutputErrorProblem,
+             starts: Iterable[np.ndarray], horizons: Sequence[float], bounds: Bounds,
+             max_nfev: int) -> tuple[list[Any], int]:
+    """Fit from every start over the horizons in turn.
+
+    Parameters
+    ----------
+    make_problem : callable
+        Builds the problem on other data (the runs' heads).
+    prob : OutputErrorProblem
+        The problem on the whole runs (horizon 1).
+    starts : iterable of ndarray
+        Starting points.
+    horizons : sequence of float
+        Fractions of each run fitted in turn; the last is 1.
+    bounds : Bounds
+    max_nfev : int
+        Iteration limit of each solve.
+
+    Returns
+    -------
+    found : list of OptimizeResult
+        One per start, lowest cost first.
+    iterations : int
+        Jacobian evaluations over all solves.
+    """
+    nfev = 0
+    heads = {frac: prob if frac >= 1.0 else make_problem([d.head(frac) for d in prob.data]) for frac in horizons}
+    found = []
+    for xs in starts:
+        for frac in horizons:
+            sol = solve(heads[frac], xs, bounds, max_nfev)
+            xs = sol.x
+            nfev += int(sol.njev or 0)
+        found.append(sol)
+    found.sort(key=lambda r: r.cost)
+    return found, nfev
