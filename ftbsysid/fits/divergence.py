@@ -96,40 +96,51 @@ def divergence_check(
         ``equilibrium``, ``per_run`` (predicted and measured time to stop and growth rate),
         ``summary``.
     """
-    from ftbsysid.model import initial_state
-
-    warnings: list[str] = []
-    reason = ""
-    if equilibrium is None:
-        try:
-            equilibrium = find_equilibrium(tables)
-        except ValueError as e:
-            equilibrium = (float("nan"), float("nan"))
-            reason = f"no static equilibrium on the table ({e})"
+    equilibrium, lin, reason = _linearisation(tables, equilibrium)
     phi_E, gamma_E = equilibrium
-    if not reason:
-        C_phi, C_gamma, D_phi, D_gamma = static_derivatives(tables, phi_E, gamma_E, 0.0)
-        if not all(math.isfinite(v) for v in (C_phi, C_gamma, D_phi, D_gamma)):
-            reason = ("the static tables do not give all four slopes at the equilibrium "
-                      "(a sweep in phi and one in gamma are needed)")
-    if reason:
+    if lin is None:
         return {
             "predicted": None, "significant": None, "consistent_with_measurement": None,
             "eigenvalue": None, "eigenvalues": [], "equilibrium": {"phi": phi_E, "gamma": gamma_E},
             "static_derivatives": None, "per_run": [],
             "summary": f"cannot tell: {reason}",
-            "warnings": warnings,
+            "warnings": [],
         }
-    lin = LinearBlowing(C_phi=C_phi, C_gamma=C_gamma, D_phi=D_phi, D_gamma=D_gamma)
-
-    def lam(p: ModelParams, lb: LinearBlowing) -> complex:
-        return _max_real(linear_matrices(p, lb)[0])
-
     A, _ = linear_matrices(params, lin)
     ev = np.linalg.eigvals(A)
     ev = ev[np.argsort(-ev.real)]
     lam0 = complex(ev[0])
-    # first-order sigma of the largest real part
+    sig = _eigenvalue_sigma(params, lin, cov, names, static_sigma, table_directions)
+    per_run = [_run_prediction(params, tables, d, (initial_conditions or {}).get(d.run_id, d.x0), gamma_E)
+               for d in runs]
+    return _verdict(lam0, sig, ev, (phi_E, gamma_E), lin, per_run, runs)
+
+
+def _linearisation(tables: StaticTables, equilibrium: tuple[float, float] | None
+                   ) -> tuple[tuple[float, float], LinearBlowing | None, str]:
+    """(equilibrium, the static slopes there, "") or (equilibrium, None, why not)."""
+    if equilibrium is None:
+        try:
+            equilibrium = find_equilibrium(tables)
+        except ValueError as e:
+            return (float("nan"), float("nan")), None, f"no static equilibrium on the table ({e})"
+    phi_E, gamma_E = equilibrium
+    C_phi, C_gamma, D_phi, D_gamma = static_derivatives(tables, phi_E, gamma_E, 0.0)
+    if not all(math.isfinite(v) for v in (C_phi, C_gamma, D_phi, D_gamma)):
+        return equilibrium, None, ("the static tables do not give all four slopes at the equilibrium "
+                                   "(a sweep in phi and one in gamma are needed)")
+    return equilibrium, LinearBlowing(C_phi=C_phi, C_gamma=C_gamma, D_phi=D_phi, D_gamma=D_gamma), ""
+
+
+def _lam(p: ModelParams, lb: LinearBlowing) -> complex:
+    return _max_real(linear_matrices(p, lb)[0])
+
+
+def _eigenvalue_sigma(params: ModelParams, lin: LinearBlowing, cov: np.ndarray | None, names: Sequence[str],
+                      static_sigma: Mapping[str, float] | None,
+                      table_directions: Sequence[tuple[Sequence[float], Sequence[float]]]) -> float | None:
+    """First-order sigma of the largest real part [1/s], by central differences of the
+    eigenvalue in the fitted parameters and in the static slopes; None when zero."""
     var = 0.0
     g = np.zeros(0)
     if cov is not None and len(names):
@@ -137,7 +148,8 @@ def divergence_check(
         for j, n in enumerate(names):
             v = getattr(params, n)
             h = 1e-4 * max(abs(v), 1e-5)
-            g[j] = (lam(params.replace(**{n: v + h}), lin).real - lam(params.replace(**{n: v - h}), lin).real) / (2 * h)
+            g[j] = (_lam(params.replace(**{n: v + h}), lin).real
+                    - _lam(params.replace(**{n: v - h}), lin).real) / (2 * h)
         var += float(g @ np.asarray(cov) @ g)
     lin_names = ("C_phi", "C_gamma", "D_phi", "D_gamma")
     g_d = np.zeros(4)
@@ -146,7 +158,7 @@ def divergence_check(
         h = 1e-4 * max(abs(v), 1e-3)
         up = LinearBlowing(**{**lin.to_dict(), n: v + h})
         dn = LinearBlowing(**{**lin.to_dict(), n: v - h})
-        g_d[i] = (lam(params, up).real - lam(params, dn).real) / (2 * h)
+        g_d[i] = (_lam(params, up).real - _lam(params, dn).real) / (2 * h)
     if table_directions:
         for dth, dd in table_directions:
             var += float((g @ np.asarray(dth, float) if len(g) else 0.0) + g_d @ np.asarray(dd, float)) ** 2
@@ -155,30 +167,39 @@ def divergence_check(
             s_n = (static_sigma or {}).get(n)
             if s_n is not None:
                 var += (g_d[i] * s_n) ** 2
-    sig = math.sqrt(var) if var > 0 else None
+    return math.sqrt(var) if var > 0 else None
 
-    per_run = []
-    agree = []
-    for d in runs:
-        ic = (initial_conditions or {}).get(d.run_id, d.x0)
-        dt = float(d.t[1] - d.t[0])
-        horizon = 2.0 * float(d.t[-1]) + 2.0 if d.t_stop is None else max(2.0 * d.t_stop, d.t_stop + 2.0)
-        t = np.arange(int(horizon / dt) + 1) * dt
-        x0 = initial_state(params, tables, ic[0], ic[1], ic[2], ic[3], d.cmu0)
-        tr = simulate(params, tables, t, float(d.cmu[-1]), x0)
-        t_pred = float(t[tr.stop_index]) if tr.stop_index >= 0 else None
-        n_meas = d.t.size
-        g_meas = growth_rate(d.t, d.y[:, 1], gamma_E) if d.y.shape[1] > 1 else None
-        stop_pred = tr.stop_index if tr.stop_index >= 0 else n_meas
-        g_pred = growth_rate(t[: min(stop_pred, n_meas)], tr.gamma[: min(stop_pred, n_meas)], gamma_E)
-        ok = (t_pred is None and d.t_stop is None) or (
-            t_pred is not None and d.t_stop is not None and abs(t_pred - d.t_stop) <= TIME_TOLERANCE * d.t_stop
-        )
-        agree.append(ok)
-        per_run.append({
-            "run_id": d.run_id, "t_stop_measured": d.t_stop, "t_stop_predicted": t_pred,
-            "growth_rate_measured": g_meas, "growth_rate_predicted": g_pred, "agrees": bool(ok),
-        })
+
+def _run_prediction(params: ModelParams, tables: StaticTables, d: Any, ic: Sequence[float],
+                    gamma_E: float) -> dict[str, Any]:
+    """Simulate one run from its release state: predicted and measured time to the stop
+    and growth rate, and whether they agree."""
+    from ftbsysid.model import initial_state
+
+    dt = float(d.t[1] - d.t[0])
+    horizon = 2.0 * float(d.t[-1]) + 2.0 if d.t_stop is None else max(2.0 * d.t_stop, d.t_stop + 2.0)
+    t = np.arange(int(horizon / dt) + 1) * dt
+    x0 = initial_state(params, tables, ic[0], ic[1], ic[2], ic[3], d.cmu0)
+    tr = simulate(params, tables, t, float(d.cmu[-1]), x0)
+    t_pred = float(t[tr.stop_index]) if tr.stop_index >= 0 else None
+    n_meas = d.t.size
+    g_meas = growth_rate(d.t, d.y[:, 1], gamma_E) if d.y.shape[1] > 1 else None
+    stop_pred = tr.stop_index if tr.stop_index >= 0 else n_meas
+    g_pred = growth_rate(t[: min(stop_pred, n_meas)], tr.gamma[: min(stop_pred, n_meas)], gamma_E)
+    ok = (t_pred is None and d.t_stop is None) or (
+        t_pred is not None and d.t_stop is not None and abs(t_pred - d.t_stop) <= TIME_TOLERANCE * d.t_stop
+    )
+    return {
+        "run_id": d.run_id, "t_stop_measured": d.t_stop, "t_stop_predicted": t_pred,
+        "growth_rate_measured": g_meas, "growth_rate_predicted": g_pred, "agrees": bool(ok),
+    }
+
+
+def _verdict(lam0: complex, sig: float | None, ev: np.ndarray, equilibrium: tuple[float, float],
+             lin: LinearBlowing, per_run: list[dict[str, Any]], runs: Sequence[Any]) -> dict[str, Any]:
+    """The check's document: predicted, significant, consistent, summary, warnings."""
+    warnings: list[str] = []
+    agree = [r["agrees"] for r in per_run]
     significant = bool(lam0.real > 0 and sig is not None and lam0.real > 2 * sig)
     n_stop_meas = sum(1 for d in runs if d.t_stop is not None)
     n_stop_pred = sum(1 for r in per_run if r["t_stop_predicted"] is not None)
@@ -202,7 +223,7 @@ def divergence_check(
         "consistent_with_measurement": bool(consistent) if frac is not None else None,
         "eigenvalue": {"re": lam0.real, "im": lam0.imag, "sigma": sig},
         "eigenvalues": [{"re": float(e.real), "im": float(e.imag)} for e in ev],
-        "equilibrium": {"phi": phi_E, "gamma": gamma_E},
+        "equilibrium": {"phi": equilibrium[0], "gamma": equilibrium[1]},
         "static_derivatives": lin.to_dict(),
         "per_run": per_run,
         "summary": summary,
