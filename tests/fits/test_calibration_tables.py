@@ -1,4 +1,4 @@
-"""The free fit's sigmas with the static tables estimated from sparse holds (issue 3).
+"""The free fit's sigmas with the static tables estimated from sparse holds.
 
 The design is the default test day's static plan without blowing: the phi sweep at
 gamma = 0 and the gamma sweep at phi = 0 (5 deg apart), a coarse 4 x 4 grid of off-axis
@@ -13,15 +13,7 @@ Bounds. With honest sigmas |z| <= 2 holds for 95.4 % of the estimates and |z| <=
 realisations is worth fewer than 8 R independent draws; with R = 8 the band for the
 pooled |z| <= 1 fraction is taken as 0.45 to 0.90, at least 0.85 within 2 sigma, and no
 estimate beyond 5 sigma. Sigmas 2 times too small give about 38 % and 68 % (fail);
-sigmas 3 times too large give 99 % within 1 sigma (fails the upper bound). Before the
-informed rotation (the leading 30 modes per channel refined, the rest dropped) these
-seeds gave std z of 1.8 to 2.6 for C_pd, C_gd, C_pdd and tau_phi, with C_gd at 5.6 sigma
-on seed 305, and a table error drawn from the GP's own posterior put C_pd at 5.7 sigma.
-
-Measured (2026-12-13): pooled 0.67 within 1 sigma, 0.89 within 2; the largest |z| is
-4.2 (D_gdd, seed 302). That one is the GP's model error, not the fit's: the same seed
-with the table error drawn from the GP posterior instead of the GP mean's actual error
-gives every |z| below 0.6, and refining 122 directions instead of 80 leaves it at 3.7.
+sigmas 3 times too large give 99 % within 1 sigma (fails the upper bound).
 """
 
 from __future__ import annotations
@@ -33,7 +25,7 @@ from ftbsysid.datasets import CampaignSpec
 from ftbsysid.datasets.presets import OFF_PAPER_MODEL
 from ftbsysid.model.params import FREE_FIT_NAMES
 from ftbsysid.parallel import Executor
-from ftbsysid.uncertainty.calibration import calibrate_free_fit
+from ftbsysid.fits.calibration import calibrate_free_fit
 
 #: The default plan's sweeps and coarse grid, without blowing; four free runs.
 SPARSE_PLAN = {"phi_sweep_cmu": [0.0], "cmu_sweep": [], "cmu_sweep_phi_deg": [], "grid_cmu": [0.0],
@@ -50,6 +42,7 @@ def study():
                                   executor=ex)
 
 
+@pytest.mark.slow
 def test_sigma_covers_the_truth_with_estimated_tables(study):
     print(study.report())
     assert not study.failures(), study.failures()
