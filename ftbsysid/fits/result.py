@@ -110,7 +110,28 @@ class Estimate:
 
 @dataclass(frozen=True)
 class FitInfo:
-    """How the fit went."""
+    """How the fit went.
+
+    Attributes
+    ----------
+    cost : float or None
+        The optimiser's final cost, half the sum of squares of its residual [-].
+    rms : mapping
+        Channel -> rms of the unweighted residual [SI].
+    iterations : int or None
+        Iterations (Jacobian evaluations) of the optimiser.
+    converged : bool
+    status : str
+        ``"ok"`` or why not.
+    warnings : tuple of str
+    n_data : int or None
+        Number of fitted data (samples times channels).
+    n_runs : int or None
+    chisqr : float or None
+        Sum of squares of the weighted residual the optimiser minimised [-].
+    nvarys : int or None
+        Number of varied parameters (every unknown the optimiser moved).
+    """
 
     cost: float | None = None
     rms: Mapping[str, float] = field(default_factory=dict)
@@ -124,7 +145,7 @@ class FitInfo:
     nvarys: int | None = None
 
     # lmfit's statistics, from the weighted residual's sum of squares: the residual is
-    # scaled by the noise floor, so chisqr/nfree near 1 means "fits to the noise".
+    # scaled by the noise floor, so chisqr / nfree near 1 means "fits to the noise".
     @property
     def nfree(self) -> int | None:
         """Degrees of freedom left: ``n_data - nvarys``."""
@@ -140,6 +161,7 @@ class FitInfo:
         return float(self.chisqr) / self.nfree
 
     def _loglik_term(self) -> float | None:
+        """``n ln(chisqr / n)``, the data part of aic and bic (None without data)."""
         n = self.n_data
         if self.chisqr is None or not n or self.chisqr <= 0:
             return None
@@ -223,6 +245,7 @@ class ResultView:
 
     @property
     def parameters(self) -> Mapping[str, Estimate]:
+        """Name -> :class:`Estimate`, in display order."""
         return self.document.parameters
 
     @property
@@ -238,45 +261,57 @@ class ResultView:
 
     @property
     def warnings(self) -> tuple[str, ...]:
+        """What the fit warns about."""
         return self.document.fit.warnings
 
     @property
     def chisqr(self) -> float | None:
+        """Sum of squares of the weighted residual [-]."""
         return self.document.fit.chisqr
 
     @property
     def redchi(self) -> float | None:
+        """Reduced chi-square, ``chisqr / nfree`` [-]."""
         return self.document.fit.redchi
 
     @property
     def aic(self) -> float | None:
+        """Akaike information criterion (lmfit's form) [-]."""
         return self.document.fit.aic
 
     @property
     def bic(self) -> float | None:
+        """Bayesian information criterion (lmfit's form) [-]."""
         return self.document.fit.bic
 
     @property
     def nfree(self) -> int | None:
+        """Degrees of freedom left, ``n_data - nvarys``."""
         return self.document.fit.nfree
 
     @property
     def nvarys(self) -> int | None:
+        """Number of varied parameters."""
         return self.document.fit.nvarys
 
     def value(self, name: str) -> float:
+        """The estimate of one parameter [unit]."""
         return self.document.parameters[name].value
 
     def to_dict(self) -> dict[str, Any]:
+        """The JSON document (:meth:`FitResult.to_dict`)."""
         return self.document.to_dict()
 
     def to_json(self) -> str:
+        """The JSON document as text."""
         return json.dumps(self.to_dict(), indent=2, ensure_ascii=False, allow_nan=False)
 
     def report(self) -> str:
+        """Plain-text report."""
         return self.document.report()
 
     def _repr_html_(self) -> str:
+        """Notebook view."""
         return self.document._repr_html_()
 
 
