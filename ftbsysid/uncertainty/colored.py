@@ -198,10 +198,20 @@ def ar_autocovariance(r: np.ndarray, max_order: int = AR_MAX_ORDER, tail: float 
     return np.stack(out), p
 
 
-def _toeplitz_sandwich(G: np.ndarray, R: np.ndarray) -> np.ndarray:
+def toeplitz_sandwich(G: np.ndarray, R: np.ndarray) -> np.ndarray:
     """``sum_i sum_j G_i^T R(i - j) G_j`` with R(-k) = R(k)^T, by FFT convolution.
 
-    G: (N, no, p); R: (L + 1, no, no).
+    Parameters
+    ----------
+    G : ndarray
+        (N, no, p) weighted sensitivities of one run.
+    R : ndarray
+        (L + 1, no, no) residual autocovariance at lags 0 .. L.
+
+    Returns
+    -------
+    ndarray
+        (p, p) the sandwich's middle term.
     """
     n, no, p = G.shape
     L = R.shape[0] - 1
@@ -266,7 +276,7 @@ def cramer_rao(
             L = choose_max_lag(r) if max_lag is None else int(min(max_lag, S.shape[0] - 1))
             R = autocorrelation(r, L) * (1.0 - np.arange(L + 1) / (L + 1.0))[:, None, None]
         lags.append(R.shape[0] - 1)
-        B += _toeplitz_sandwich(G, R)
+        B += toeplitz_sandwich(G, R)
     Minv = _inv(M)
     cov = Minv @ B @ Minv
     return CramerRao(cov=0.5 * (cov + cov.T), cov_white=Minv, max_lag=tuple(lags))

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from ftbsysid.uncertainty.colored import (
-    _toeplitz_sandwich,
+    toeplitz_sandwich,
     ar_autocovariance,
     autocorrelation,
     choose_max_lag,
@@ -41,7 +41,7 @@ def test_fft_sandwich_equals_the_double_sum():
         for j in range(max(0, i - L), min(n, i + L + 1)):
             Rk = R[i - j] if i >= j else R[j - i].T
             B += G[i].T @ Rk @ G[j]
-    np.testing.assert_allclose(_toeplitz_sandwich(G, R), B, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(toeplitz_sandwich(G, R), B, rtol=1e-10, atol=1e-10)
 
 
 def test_ar_autocovariance_of_an_ar1_keeps_its_long_run_variance():
