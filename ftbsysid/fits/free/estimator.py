@@ -295,15 +295,8 @@ class FreeFit:
         prob, sol, names, data = fitting.prob, fitting.sol, fitting.names, fitting.data
         x = sol.x
         converged = bool(sol.status > 0)
-        warns = diag.optimiser_warnings(sol, names, fitting.bounds)
-        boot_sd = None
-        if self.bootstrap and len(data) >= 2:
-            boot_sd, nfail = bootstrap_sd(prob, x, fitting.bounds, self.outputs, self.bootstrap, self.seed,
-                                          self.executor)
-            warns += diag.bootstrap_warnings(boot_sd, nfail, self.bootstrap, unc.cov_crb, names, len(data))
-        warns += diag.second_minimum_warnings(fitting.found, names, unc.sig)
         corr = correlation(unc.cov)
-        warns += diag.uncertainty_warnings(names, x, unc, corr)
+        boot_sd, warns = self._bootstrap_and_warnings(fitting, unc, corr)
         theta_hat = fitting.theta.copy()
         theta_hat[fitting.vary] = x[: len(names)]
         fitted = ModelParams(**{n: float(v) for n, v in zip(PACKED_NAMES, theta_hat)})
@@ -332,6 +325,21 @@ class FreeFit:
             initial_conditions={d.run_id: tuple(float(v) for v in ic[r]) for r, d in enumerate(data)},
             z=z, tables=fit_tables,
         )
+
+    def _bootstrap_and_warnings(self, fitting: _Fitting, unc: Uncertainty,
+                                corr: np.ndarray) -> tuple[np.ndarray | None, list[str]]:
+        """The bootstrap sigmas (None without bootstrap) and the warnings about the
+        optimiser, the bootstrap, other minima and the uncertainty, in that order."""
+        prob, sol, names, data = fitting.prob, fitting.sol, fitting.names, fitting.data
+        warns = diag.optimiser_warnings(sol, names, fitting.bounds)
+        boot_sd = None
+        if self.bootstrap and len(data) >= 2:
+            boot_sd, nfail = bootstrap_sd(prob, sol.x, fitting.bounds, self.outputs, self.bootstrap, self.seed,
+                                          self.executor)
+            warns += diag.bootstrap_warnings(boot_sd, nfail, self.bootstrap, unc.cov_crb, names, len(data))
+        warns += diag.second_minimum_warnings(fitting.found, names, unc.sig)
+        warns += diag.uncertainty_warnings(names, sol.x, unc, corr)
+        return boot_sd, warns
 
     def _extra(self, fitting: _Fitting, unc: Uncertainty, ic: np.ndarray, z: np.ndarray, shifts: np.ndarray,
                shift_sd: np.ndarray) -> dict[str, Any]:

@@ -93,7 +93,7 @@ class OutputErrorProblem:
 
     def __init__(self, data: list[FreeRunData], tables: StaticTables, theta: np.ndarray,
                  vary: list[int], outputs: Sequence[str], modes: Sequence[Any], n_z: int,
-                 eff: np.ndarray, clock_offsets: bool = False):
+                 eff: np.ndarray, clock_offsets: bool = False) -> None:
         self.data = data
         self.tables = tables
         self.theta0 = theta.copy()
