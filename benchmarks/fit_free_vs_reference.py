@@ -143,7 +143,7 @@ from scipy.integrate import solve_ivp  # (the reference's integrator)
 
 
 # ---------------------------------------------------------------------------------------
-def main(argv: list[str] | None = None) -> int:
+def _arguments(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n-free", type=int, default=2, help="free runs in the campaign")
     ap.add_argument("--free-max-s", type=float, default=1.5, help="longest free motion [s]")
@@ -153,22 +153,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="timed fits of each earlier numerical variant (0: skip them)")
     ap.add_argument("--ref-repeats", type=int, default=2, help="timed reference fits")
     ap.add_argument("--ref-max-nfev", type=int, default=3000, help="residual evaluations allowed to the reference")
-    args = ap.parse_args(argv)
+    return ap.parse_args(argv)
 
-    from ftbsysid.fits import free as ff
-    from ftbsysid.model.effects import NO_EFFECTS_ARRAY
-    from ftbsysid.model.params import FREE_FIT_NAMES, PACKED_NAMES, pack_params
 
-    tmp = Path(tempfile.mkdtemp(prefix="bench_ref_"))
-    camp, truth, lags = make_data(args.n_free, args.free_max_s, args.seed, tmp / "campaign")
-    tables = truth.tables()
-    data = ff.prepare_free_runs(camp.free)
-    n_total = sum(d.t.size for d in data)
-    print(f"campaign: {len(data)} free runs, {n_total} samples fitted "
-          f"({', '.join(str(d.t.size) for d in data)}), seed {args.seed}, true tables and lags")
+#: clock_offsets=False: the reference has no per-run clock offset of gamma, so neither
+#: may the toolkit (same unknowns, same model)
+SINGLE = {"starts": 1, "horizons": (1.0,), "refine_static": False, "divergence": False, "clock_offsets": False}
 
-    # -- the toolkit, counting simulated samples
-    count = {"samples": 0, "sens": 0}
+
+def _counting(ff, count: dict) -> tuple:
+    """Make OutputErrorProblem count simulated samples; returns the originals."""
     sim0, run0, pass0 = ff.OutputErrorProblem.simulate, ff.OutputErrorProblem.simulate_run, ff.OutputErrorProblem.sens_pass
 
     def sim(self, thetas, pk, x0s):
@@ -185,50 +179,66 @@ def main(argv: list[str] | None = None) -> int:
         return pass0(self, th, pk, x0s, sens, kmax)
 
     ff.OutputErrorProblem.simulate, ff.OutputErrorProblem.simulate_run, ff.OutputErrorProblem.sens_pass = sim, simrun, senspass
-    # clock_offsets=False: the reference has no per-run clock offset of gamma, so
-    # neither may the toolkit (same unknowns, same model)
-    single = {"starts": 1, "horizons": (1.0,), "refine_static": False, "divergence": False, "clock_offsets": False}
+    return sim0, run0, pass0
+
+
+def _time_variants(ff, toolkit, count: dict, n_total: int, repeats: int) -> dict:
+    """The earlier numerics, timed in this run for the record: finite-difference Jacobian
+    (no forward sensitivities) and/or RK4 on the sample grid (kmax 1)."""
+    variants = {}
+    analytic0, kmax0 = ff.OutputErrorProblem.analytic, ff.problem.KMAX
+    for label, fd, kmax in (("FD Jacobian, RK4 on the sample grid (before)", True, 1),
+                            ("sensitivities, RK4 on the sample grid", False, 1)):
+        if not repeats:
+            break
+        ff.problem.KMAX = kmax
+        if fd:
+            ff.OutputErrorProblem.analytic = lambda self: False
+        vt = []
+        for _ in range(repeats):
+            count["samples"] = count["sens"] = 0
+            t1 = time.perf_counter()
+            rv = toolkit(**SINGLE)
+            vt.append(time.perf_counter() - t1)
+        variants[label] = (statistics.median(vt), count["samples"] / n_total, count["sens"], rv)
+        ff.OutputErrorProblem.analytic, ff.problem.KMAX = analytic0, kmax0
+    return variants
+
+
+def time_toolkit(ff, camp, tables, lags, n_total: int, args: argparse.Namespace) -> dict:
+    """The toolkit's single-solve fit (median of ``--repeats``), its earlier numerical
+    variants and its default configuration, counting simulated samples."""
+    count = {"samples": 0, "sens": 0}
+    originals = _counting(ff, count)
 
     def toolkit(**kw):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             return ff.FreeFit(**kw).fit(camp, tables, blowing=lags)
 
-    toolkit(**single)  # warm-up: loads the numba cache
-    times = []
-    for _ in range(args.repeats):
-        count["samples"] = count["sens"] = 0
-        t1 = time.perf_counter()
-        res = toolkit(**single)
-        times.append(time.perf_counter() - t1)
-    tk_evals = count["samples"] / n_total
-    tk_sens = count["sens"]
-    t_tk = statistics.median(times)
-    # the earlier numerics, timed in this run for the record: finite-difference Jacobian
-    # (no forward sensitivities) and/or RK4 on the sample grid (kmax 1)
-    variants = {}
-    analytic0, kmax0 = ff.OutputErrorProblem.analytic, ff.problem.KMAX
-    for label, fd, kmax in (("FD Jacobian, RK4 on the sample grid (before)", True, 1),
-                            ("sensitivities, RK4 on the sample grid", False, 1)):
-        if not args.variants:
-            break
-        ff.problem.KMAX = kmax
-        if fd:
-            ff.OutputErrorProblem.analytic = lambda self: False
-        vt = []
-        for _ in range(args.variants):
+    try:
+        toolkit(**SINGLE)  # warm-up: loads the numba cache
+        times = []
+        for _ in range(args.repeats):
             count["samples"] = count["sens"] = 0
             t1 = time.perf_counter()
-            rv = toolkit(**single)
-            vt.append(time.perf_counter() - t1)
-        variants[label] = (statistics.median(vt), count["samples"] / n_total, count["sens"], rv)
-        ff.OutputErrorProblem.analytic, ff.problem.KMAX = analytic0, kmax0
-    t1 = time.perf_counter()
-    res_default = toolkit(divergence=False, refine_static=False, clock_offsets=False)
-    t_default = time.perf_counter() - t1
-    ff.OutputErrorProblem.simulate, ff.OutputErrorProblem.simulate_run, ff.OutputErrorProblem.sens_pass = sim0, run0, pass0
+            res = toolkit(**SINGLE)
+            times.append(time.perf_counter() - t1)
+        out = {"res": res, "times": times, "evals": count["samples"] / n_total, "sens": count["sens"],
+               "t": statistics.median(times)}
+        out["variants"] = _time_variants(ff, toolkit, count, n_total, args.variants)
+        t1 = time.perf_counter()
+        out["res_default"] = toolkit(divergence=False, refine_static=False, clock_offsets=False)
+        out["t_default"] = time.perf_counter() - t1
+    finally:
+        ff.OutputErrorProblem.simulate, ff.OutputErrorProblem.simulate_run, ff.OutputErrorProblem.sens_pass = originals
+    return out
 
-    # -- the reference, from the toolkit's starting values and with its bounds
+
+def time_reference(ff, camp, data, tables, lags, args: argparse.Namespace) -> dict:
+    """The reference, from the toolkit's starting values and with its bounds."""
+    from ftbsysid.model.params import FREE_FIT_NAMES
+
     base = ff.base_params_from_run(camp.free[0], **lags)
     P = ff.default_parameters(base)
     st = ff.equation_error_start(data, tables, base) or {}
@@ -243,15 +253,14 @@ def main(argv: list[str] | None = None) -> int:
         ref_times.append(time.perf_counter() - t1)
         ref = (refobj, out)
     refobj, out = ref
-    t_ref = statistics.median(ref_times)
+    return {"obj": refobj, "out": out, "times": ref_times, "t": statistics.median(ref_times)}
 
-    # -- compare: estimates in sigma, costs of each estimate on each model
-    names = res.names
-    sig = res.stderr
-    x_tk = np.concatenate([[getattr(res.params, n) for n in names],
-                           np.concatenate([res.initial_conditions[d.run_id] for d in data])])
-    x_ref = np.concatenate([[out.params[n].value for n in names],
-                            [out.params[f"ic{r}_{k}"].value for r in range(len(data)) for k in range(4)]])
+
+def _costs(ff, data, tables, res, refobj, names):
+    """Cost functions 0.5 sum(r^2) of an x = [globals, initial conditions] on each model."""
+    from ftbsysid.model.effects import NO_EFFECTS_ARRAY
+    from ftbsysid.model.params import PACKED_NAMES, pack_params
+
     theta = pack_params(res.params)
     vary = [PACKED_NAMES.index(n) for n in names]
     prob = ff.OutputErrorProblem(data, tables, theta, vary, ("phi", "gamma"), (), 0, NO_EFFECTS_ARRAY)
@@ -267,21 +276,36 @@ def main(argv: list[str] | None = None) -> int:
                 P2[f"ic{r}_{k}"].set(value=x[len(names) + 4 * r + k])
         return 0.5 * float(np.sum(refobj.residual(P2) ** 2))
 
+    return cost_rk4, cost_rk45
+
+
+def print_comparison(ff, data, tables, tk: dict, ref: dict, n_total: int, args: argparse.Namespace) -> None:
+    """Times, model evaluations, estimates in sigma, costs of each estimate on each model."""
+    res, refobj, out = tk["res"], ref["obj"], ref["out"]
+    names = res.names
+    sig = res.stderr
+    x_tk = np.concatenate([[getattr(res.params, n) for n in names],
+                           np.concatenate([res.initial_conditions[d.run_id] for d in data])])
+    x_ref = np.concatenate([[out.params[n].value for n in names],
+                            [out.params[f"ic{r}_{k}"].value for r in range(len(data)) for k in range(4)]])
+    cost_rk4, cost_rk45 = _costs(ff, data, tables, res, refobj, names)
+    t_tk, t_ref, times = tk["t"], ref["t"], tk["times"]
     print(f"\ntoolkit FreeFit (1 start, whole runs): median {t_tk:.2f} s of {args.repeats} "
-          f"({min(times):.2f}-{max(times):.2f}), {tk_evals:.0f} model evaluations ({tk_sens} with sensitivities), "
+          f"({min(times):.2f}-{max(times):.2f}), {tk['evals']:.0f} model evaluations ({tk['sens']} with sensitivities), "
           f"cost {res.result.fit.cost:.2f}, converged {res.result.fit.converged}")
-    print(f"toolkit FreeFit default (2 starts x 2 horizons): {t_default:.2f} s, cost {res_default.result.fit.cost:.2f}")
+    print(f"toolkit FreeFit default (2 starts x 2 horizons): {tk['t_default']:.2f} s, "
+          f"cost {tk['res_default'].result.fit.cost:.2f}")
     print(f"reference lmfit+solve_ivp RK45:      median {t_ref:.1f} s of {args.ref_repeats} "
-          f"({', '.join(f'{v:.1f}' for v in ref_times)}), {refobj.n_residual} model evaluations "
+          f"({', '.join(f'{v:.1f}' for v in ref['times'])}), {refobj.n_residual} model evaluations "
           f"({refobj.n_rhs / max(refobj.n_residual, 1):.0f} rhs calls each), "
           f"cost {0.5 * float(np.sum(out.residual ** 2)):.2f}, success {out.success} ({out.message})")
-    for label, (tv, ev, ns, rv) in variants.items():
+    for label, (tv, ev, ns, rv) in tk["variants"].items():
         dmax = max(abs(getattr(rv.params, n) - getattr(res.params, n)) / sig[n] for n in names)
         print(f"  variant {label}: median {tv:.2f} s, {ev:.0f} model evaluations ({ns} with sensitivities), "
               f"cost {rv.result.fit.cost:.4f}, max |diff| from the toolkit's estimate {dmax:.4f} sigma; "
               f"reference / variant {t_ref / tv:.1f}x")
     print(f"wall-time ratio reference / toolkit: {t_ref / t_tk:.0f}x "
-          f"(per model evaluation: {t_ref / refobj.n_residual / (t_tk / tk_evals):.0f}x)")
+          f"(per model evaluation: {t_ref / refobj.n_residual / (t_tk / tk['evals']):.0f}x)")
     print(f"\n{'param':<10}{'toolkit':>12}{'reference':>12}{'sigma':>11}{'diff/sigma':>12}")
     for j, n in enumerate(names):
         print(f"{n:<10}{x_tk[j]:>12.4g}{x_ref[j]:>12.4g}{sig[n]:>11.3g}{(x_ref[j] - x_tk[j]) / sig[n]:>+12.3f}")
@@ -290,6 +314,22 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  on the toolkit's     {cost_rk4(x_tk):>16.3f}   {cost_rk4(x_ref):>18.3f}")
     print(f"  on RK45 (reference)  {cost_rk45(x_tk):>16.3f}   {cost_rk45(x_ref):>18.3f}")
     print(f"  ({2 * n_total} data points)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _arguments(argv)
+    from ftbsysid.fits import free as ff
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_ref_"))
+    camp, truth, lags = make_data(args.n_free, args.free_max_s, args.seed, tmp / "campaign")
+    tables = truth.tables()
+    data = ff.prepare_free_runs(camp.free)
+    n_total = sum(d.t.size for d in data)
+    print(f"campaign: {len(data)} free runs, {n_total} samples fitted "
+          f"({', '.join(str(d.t.size) for d in data)}), seed {args.seed}, true tables and lags")
+    tk = time_toolkit(ff, camp, tables, lags, n_total, args)
+    ref = time_reference(ff, camp, data, tables, lags, args)
+    print_comparison(ff, data, tables, tk, ref, n_total, args)
     return 0
 
 
