@@ -51,7 +51,6 @@ def stable(tmp_path_factory):
     return _fit(out)
 
 
-@pytest.mark.slow
 def test_estimates_within_3_sigma(unstable):
     res, truth = unstable
     assert res.result.fit.converged
@@ -62,7 +61,6 @@ def test_estimates_within_3_sigma(unstable):
         assert abs(e.value - true) < 3 * e.stderr, f"{n}: {e.value:.4g} vs {true:.4g} +- {e.stderr:.3g}"
 
 
-@pytest.mark.slow
 def test_residuals_at_noise_floor(unstable):
     """The output-error residual of a correct model is the potentiometer noise:
     0.02 deg = 3.5e-4 rad on phi, 2.5e-4 rad on gamma (two 2 kHz samples averaged)."""
@@ -71,7 +69,6 @@ def test_residuals_at_noise_floor(unstable):
     assert rms["phi"] < 1.2 * 3.49e-4 and rms["gamma"] < 1.2 * 2.47e-4
 
 
-@pytest.mark.slow
 def test_json_schema(unstable):
     res, _ = unstable
     d = res.to_dict()
@@ -85,7 +82,6 @@ def test_json_schema(unstable):
     assert len(d["provenance"]["inputs"][0]["sha256"]) == 64
 
 
-@pytest.mark.slow
 def test_divergence_predicted_on_unstable_truth(unstable):
     """Truth with Table 2's static derivatives: eigenvalue about +2.4 1/s; every free run
     reached its stop, and the fitted model's simulations must reach it within 20 %."""
@@ -97,7 +93,6 @@ def test_divergence_predicted_on_unstable_truth(unstable):
         assert r["t_stop_measured"] is not None and r["agrees"], r
 
 
-@pytest.mark.slow
 def test_divergence_not_predicted_on_stable_truth(stable):
     res, truth = stable
     assert truth.derived["max_real_eigenvalue"] < 0
@@ -107,7 +102,6 @@ def test_divergence_not_predicted_on_stable_truth(stable):
     assert all(r["t_stop_measured"] is None and r["t_stop_predicted"] is None for r in div["per_run"])
 
 
-@pytest.mark.slow
 def test_fixed_parameter_stays_fixed(unstable, tmp_path):
     """Any parameter can be fixed: D_gdd held at a value stays there exactly and is
     reported as fixed (lmfit-style settings mapping)."""
