@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 
 from ftbsysid.fits.static.common import CHANNELS, WINDOW
+from ftbsysid.fits.static.crossval import GROUPINGS, holdout_check
 from ftbsysid.fits.static.database import StaticDatabase
 from ftbsysid.fits.static.equilibrium import derivatives, equilibrium
 from ftbsysid.fits.static.gains import blowing_gains
@@ -121,6 +122,7 @@ def build_static_database(
     post = node_posterior(levels, zero, lvals, h.X, pax, gax)
     _hold_residuals(df, levels, h)
     linfo, hyper_out = _level_info(df, levels, k0)
+    holdout = {by: holdout_check(df, levels, zero, by) for by in GROUPINGS}
 
     eq = equilibrium(post.tables, post.modes, zero, h, warn)
     deriv = derivatives(eq, zero, h, window, warn)
@@ -130,5 +132,6 @@ def build_static_database(
                         holds=df, levels=tuple(linfo), equilibrium=eq, derivatives=deriv,
                         blowing=blow, hyperparameters=hyper_out, warnings=tuple(warn),
                         C_mu0=C_mu0, amplitude=amplitude,
-                        gp0={c: zero.gps[c] for c in CHANNELS}, gp0_dims=tuple(zero.dims))
+                        gp0={c: zero.gps[c] for c in CHANNELS}, gp0_dims=tuple(zero.dims),
+                        holdout=holdout)
     return _mark_coverage(db)

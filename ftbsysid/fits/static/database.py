@@ -14,6 +14,7 @@ import pandas as pd
 from ftbsysid.fits.gp import modes_from_cov
 from ftbsysid.fits.result import Estimate, FitInfo, FitResult, Provenance, ResultView, jsonable
 from ftbsysid.fits.static.common import CHANNELS, COVER_TOL_DEG, DEG, cmu_tol
+from ftbsysid.fits.static.crossval import HoldOutCheck
 from ftbsysid.fits.static.geometry import hull_distance, hull_vertices
 from ftbsysid.fits.static.modes import TableMode
 from ftbsysid.model.tables import StaticTables
@@ -74,6 +75,7 @@ class StaticDatabase(ResultView):
     amplitude: float = 0.01
     gp0: Mapping[str, Any] = field(default_factory=dict)
     gp0_dims: tuple[int, ...] = (0, 1)
+    holdout: Mapping[str, HoldOutCheck] = field(default_factory=dict)
 
     # -- perturbation ------------------------------------------------------------------
     def region_modes(self, phi: Any, gamma: Any, *, margin: int = 2, frac: float = 0.999,
@@ -275,6 +277,8 @@ class StaticDatabase(ResultView):
                          "tolerance_deg": COVER_TOL_DEG},
             "node_std_max": {c: float(np.max(v)) for c, v in self.node_std.items()},
         }
+        if self.holdout:
+            extra["holdout"] = {by: chk.to_dict() for by, chk in self.holdout.items()}
         if runs is not None:
             extra["coverage"]["runs"] = self.coverage_report(runs)
         if include_tables:
@@ -321,6 +325,8 @@ class StaticDatabase(ResultView):
             L.append(f"  {name} = {x['N']:.4g} +- {x['N_sigma']:.3g} N m (D = {x['D']:.4g} +- "
                      f"{x['D_sigma']:.2g}, m = {x['m']:.4g} +- {x['m_sigma']:.2g}); table DF "
                      f"{x['N_table']:.4g} +- {x['N_table_sigma']:.3g}")
+        for chk in self.holdout.values():
+            L += [f"  {line}" for line in chk.report_lines()]
         for w in self.warnings:
             L.append(f"  warning: {w}")
         return "\n".join(L)
