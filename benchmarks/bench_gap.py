@@ -1,4 +1,4 @@
-"""Gap-diagnosis bench (issue 4): a thin caller of :func:`ftbsysid.gap.bench.run_bench`.
+"""Gap-diagnosis bench: a thin caller of :func:`ftbsysid.gap.bench.run_bench`.
 
     python benchmarks/bench_gap.py [gap-bench options]
 

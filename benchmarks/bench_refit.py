@@ -4,13 +4,10 @@ Case: the bench's campaign plan (``ftbsysid.gap.bench.bench_plan``: 4 free runs,
 runs), seed 0, with a residual suspension inertia (``cancellation_inertia``, dI_A =
 2e-3 kg m^2) in its truth; the candidate's refit from the generator's own parameters
 (globals, the effect and the initial conditions fitted, 10 iterations). It is timed with
-the refits' fast Jacobian (``refit._FAST_JAC``: the optimiser's residual reused, a step
+the refits' fast Jacobian (``problem.FAST_JAC``: the optimiser's residual reused, a step
 column that is exactly 0 not simulated again) and, in the same run, without it, the
 baseline. Prints the median wall time of each, their ratio, and whether the two fits
 agree to the last bit (they must: the same numbers are computed, fewer times).
-
-A profile of a whole bench campaign (cancellation_inertia, seed 0) on 2026-12-14 spent
-77 of 150 s in the step runs' locked simulations, most of them inside the Jacobian.
 """
 
 from __future__ import annotations
@@ -25,6 +22,7 @@ import numpy as np
 
 import ftbsysid
 from ftbsysid.datasets import CampaignSpec, load_truth, make_campaign
+from ftbsysid.gap import problem
 from ftbsysid.gap import refit as rf
 from ftbsysid.gap.bench import bench_plan
 from ftbsysid.gap.data import gap_data
@@ -53,9 +51,9 @@ def main(repeats: int = 3) -> int:
             return rf.refit(data, tables, theta, "cancellation_inertia", max_nfev=10)
 
         fit()  # compile and warm the caches
-        rf._FAST_JAC = False
+        problem.FAST_JAC = False
         t_base, base = _time(fit, repeats)
-        rf._FAST_JAC = True
+        problem.FAST_JAC = True
         t_fast, fast = _time(fit, repeats)
     same = (base.chi2 == fast.chi2 and base.values == fast.values and np.array_equal(base.theta, fast.theta)
             and base.nfev == fast.nfev)

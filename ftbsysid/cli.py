@@ -516,7 +516,7 @@ def gap_bench(
                 if json_out is not None:
                     _write_json(json_out, part.to_dict())
 
-            res = run_bench(names, seeds, base=base, pairs=pair_list, null=null, out=out, map=ex,
+            res = run_bench(names, seeds, base=base, pairs=pair_list, null=null, out=out, executor=ex,
                             pair_seeds=pair_seeds, chunk=2 * max(1, workers), progress=progress,
                             second_round=second_round, resume=earlier, first_seed=first_seed)
         if not quiet:

@@ -3,8 +3,9 @@
 Each candidate is the base model plus one effect of the registry
 (:data:`ftbsysid.model.effects.EFFECTS`, stable names), its magnitude fields fitted
 jointly with the dynamic parameters and the initial conditions. The work is a list of
-independent tasks, ``(candidate, fold)``, run by a plain ``map`` callable (builtin
-``map`` by default; a Dask client's ``map`` + ``gather`` fits the same slot):
+independent tasks, ``(candidate, fold)``, run by an executor (an
+:class:`ftbsysid.parallel.Executor`, or any object with an ordered ``map``; serially
+by default):
 
 1. full fits: the base model and every testable candidate on all runs (warm-started
    from the base refit, a small and a typical magnitude; and from the base model as
@@ -33,13 +34,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from scipy import stats
 
 from ftbsysid.gap.data import GapData
-from ftbsysid.gap.refit import RefitResult, effect_fields, refit, residuals_by_run, scan_start, unfitted_fields
+from ftbsysid.gap.problem import effect_fields
+from ftbsysid.gap.refit import RefitResult, refit, residuals_by_run
+from ftbsysid.gap.starts import scan_start, unfitted_fields
 from ftbsysid.model import StaticTables
 from ftbsysid.model.effects import EFFECTS, Effects
 
@@ -118,16 +121,12 @@ def run_task(task: Task, data: GapData, tables: StaticTables) -> TaskResult:
     if task.scan and task.effect is not None:
         # one more start, in the basin a coarse scan over the realistic range picks (the
         # model held): a large effect moves the motion so much that a local refit from a
-        # small or a typical start can end in a wrong basin (seen: a Coulomb torque of 4
-        # typical values fitted to 0, a long hysteresis called unexplained). It begins at
-        # the base model as given, not at its refit: a base refitted without the effect
-        # compensates for it, at times far from any physical value (seen: C_pd of the
-        # opposite sign and tau_phi 29 times the given one against a Coulomb torque in
-        # the roll bearing), and from there no path downhill leads to the effect (chi2
-        # 116000 against 26000 from the given base, n = 25755). An extra start, not a
-        # replacement: with the initial conditions held at a base far off the scan's pick
-        # can be wrong where the typical start finds the effect (seen: a residual gravity
-        # of 0.05 N m, scan pick 0.2, base chi2 5e4 times the noise).
+        # small or a typical start can end in a wrong basin. It begins at the base model
+        # as given, not at its refit: a base refitted without the effect compensates for
+        # it, at times far from any physical value, and from there no path downhill leads
+        # to the effect. An extra start, not a replacement: with the initial conditions
+        # held at a base far off, the scan's pick can be wrong where the typical start
+        # finds the effect.
         given = task.given_theta if task.given_theta is not None else task.warm_theta
         best, _c = scan_start(train, tables, given, task.effect, task.warm_ics, task.warm_shifts, fixed=task.fixed)
         if any(v != 0.0 for v in best.values()):
@@ -156,8 +155,7 @@ def run_task(task: Task, data: GapData, tables: StaticTables) -> TaskResult:
         # the withheld runs' initial conditions (and clock offsets) are nuisances refitted
         # with the model held; they start from the full fit's, which saw those runs: from
         # the rough guess of the data a divergent run's output-error fit can end in another
-        # basin, and the held-out score would measure that, not the model (seen as
-        # held-out "gains" of 20000 noise units for effects fitted to zero)
+        # basin, and the held-out score would measure that, not the model
         ev = refit(test, tables, fit.theta, task.effect, start=dict(fit.values), fix_globals=True,
                    max_nfev=10, ics=task.warm_ics, shifts=task.warm_shifts, fixed=task.fixed)
         held = residuals_by_run(test, tables, ev)
@@ -165,7 +163,7 @@ def run_task(task: Task, data: GapData, tables: StaticTables) -> TaskResult:
 
 
 class _Runner:
-    """Picklable callable for ``map``: a task in, its result out."""
+    """Picklable callable for an executor's ``map``: a task in, its result out."""
 
     def __init__(self, data: GapData, tables: StaticTables):
         self.data = data
@@ -187,9 +185,8 @@ def folds(data: GapData, n_folds: int, holdout: Sequence[str] | None = None) -> 
     # stratified by blowing: dealt round robin after sorting by the run's mean C_mu, so
     # every fold trains on each blowing level. A plan that alternates blowing off and on
     # would otherwise put all blowing runs in one fold, and a model fitted on one
-    # condition is scored on extrapolation to the other (seen: a Coulomb torque fitted
-    # on unblown runs predicting the blown ones 10^4 noise units off, and an effect that
-    # depends on C_mu not estimable at all from runs of one constant C_mu)
+    # condition is scored on extrapolation to the other (and an effect that depends on
+    # C_mu is not estimable at all from runs of one constant C_mu)
     order = sorted(range(len(data.free)), key=lambda i: round(float(np.mean(data.free[i].cmu)), 4))
     for j, i in enumerate(order):
         groups[j % k].append(data.free[i].run_id)
@@ -206,9 +203,11 @@ def folds(data: GapData, n_folds: int, holdout: Sequence[str] | None = None) -> 
     return out
 
 
-def run_tasks(tasks: Sequence[Task], data: GapData, tables: StaticTables,
-              map_fn: Callable[..., Iterable[Any]] = map) -> list[TaskResult]:
-    return list(map_fn(_Runner(data, tables), tasks))
+def run_tasks(tasks: Sequence[Task], data: GapData, tables: StaticTables, executor: Any = None) -> list[TaskResult]:
+    """Do ``tasks`` in order, on ``executor`` (an :class:`ftbsysid.parallel.Executor` or
+    any object whose ``map(fn, items)`` returns the results in order; None: serially)."""
+    runner = _Runner(data, tables)
+    return list(executor.map(runner, tasks) if executor is not None else map(runner, tasks))
 
 
 # ---------------------------------------------------------------------------------------

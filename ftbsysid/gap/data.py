@@ -47,9 +47,8 @@ STEP_CHANNELS = ("M_phi", "M_gamma")
 #: The free runs are compared from this long after release [s]: gamma_dd steps at
 #: release (the lock lets go of a model out of equilibrium), and the reader's boxcar and
 #: interpolation (and any analogue filter of the rig) smear that step over a few samples
-#: whose value hangs on where in the sample the release fell (seen: the first sample 16
-#: noise units off under the true model, in one of four free runs). The initial
-#: conditions are fitted, so starting a few samples later loses nothing else.
+#: whose value hangs on where in the sample the release fell, far off any model. The
+#: initial conditions are fitted, so starting a few samples later loses nothing else.
 ACCEL_RELEASE_S = 0.005
 #: After this long past the step a step run is settled: a hold at the new blowing level,
 #: whose scatter about its own trend is noise floor too [s].
@@ -205,9 +204,8 @@ def _step_data(run: Any) -> StepRunData:
     sig = np.array([max(sd.noise[c], 1e-12) for c in STEP_CHANNELS])
     noise = y[pre] - y[pre].mean(axis=0)
     # the settled part after the step is a hold too (at the new blowing): with it the
-    # floor rests on three times the samples. From the pre-step record alone (some 440
-    # coloured samples) it came out 1.1 to 1.4 % low against the settled scatter on the
-    # bench's six step runs, which alone is a fifth of a 20 ms dead time's whole gap
+    # floor rests on three times the samples, and a floor from the short pre-step record
+    # alone is uncertain by about as much as a small blowing effect's whole gap
     settled = y[sd.t >= sd.t_step + SETTLED_S]
     if len(settled) >= 50 and len(noise) >= 10:
         settled = _detrended(settled)
@@ -235,8 +233,7 @@ def gap_data(campaign: Any, use_steps: bool = True) -> GapData:
         try:
             locked = run.segment("locked")
             # the reader's boxcar smears gamma_dd's step at release into the last samples
-            # before it (seen: one sample some 25 floors off, which put the pooled floor
-            # of two runs 30 % high in sd): not noise
+            # before it: those are not noise, and one of them would inflate a pooled floor
             locked = locked[locked["t"].to_numpy(float) < run.meta.event("release") - ACCEL_RELEASE_S]
             arr = np.column_stack([locked[c].to_numpy(float) for c in FREE_COLUMNS])
             arr = arr[np.all(np.isfinite(arr), axis=1)]
@@ -418,7 +415,7 @@ def pooled_sigma(sigmas: Sequence[np.ndarray], records: Sequence[np.ndarray], le
     return out
 
 
-def _significant_acf(x: np.ndarray, max_lag: int = 50) -> tuple[np.ndarray, int]:
+def significant_acf(x: np.ndarray, max_lag: int = 50) -> tuple[np.ndarray, int]:
     """Autocorrelation of ``x`` at lags 1, 2, ... up to the first one whose value is
     inside the white-noise bound ``2 / sqrt(n)`` (that lag excluded), and the window
     length L + 1 of :func:`inflation`'s Bartlett weights. Empty for fewer than 20 finite
@@ -447,7 +444,7 @@ def inflation(x: np.ndarray, max_lag: int = 50) -> float:
     ``1 + 2 sum_k (1 - k/L) rho_k`` over the lags where the correlation is still
     significant (Bartlett window), at least 1. Used to turn sample counts into
     effective ones for coloured noise."""
-    rho, w = _significant_acf(x, max_lag)
+    rho, w = significant_acf(x, max_lag)
     s = 0.0
     for k in range(1, rho.size + 1):
         s += (1.0 - k / w) * rho[k - 1]
@@ -459,5 +456,5 @@ def variance_inflation(x: np.ndarray, max_lag: int = 50) -> float:
     ``1 + 2 sum_k rho_k^2`` over the lags where the correlation is still significant,
     at least 1 (Bartlett's formula for Gaussian noise: ``var(s^2) = 2 sigma^4 phi / n``).
     White noise gives 1; AR(1) with coefficient a, ``(1 + a^2) / (1 - a^2)``."""
-    rho, _ = _significant_acf(x, max_lag)
+    rho, _ = significant_acf(x, max_lag)
     return max(1.0, 1.0 + 2.0 * float(np.sum(rho ** 2)))

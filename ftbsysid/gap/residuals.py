@@ -89,8 +89,9 @@ class Finding:
                 "share": self.share, "runs": list(self.runs), "significant": self.significant}
 
 
-def _free_regions(d: Any) -> dict[tuple[str, str, str], np.ndarray]:
-    """Boolean masks of the regions of one free run (key -> mask), keyed by (kind, key, label)."""
+def free_regions(d: Any) -> dict[tuple[str, str, str], np.ndarray]:
+    """Boolean masks of the time and state regions of one free run, keyed by (kind, key,
+    label)."""
     t = d.t
     n = t.size
     T = t[-1] if n else 0.0
@@ -124,7 +125,9 @@ def _free_regions(d: Any) -> dict[tuple[str, str, str], np.ndarray]:
     return out
 
 
-def _step_regions(s: Any) -> dict[tuple[str, str, str], np.ndarray]:
+def step_regions(s: Any) -> dict[tuple[str, str, str], np.ndarray]:
+    """Boolean masks of the time regions of one step run's compared window, keyed by
+    (kind, key, label): before, at, after the step and settled."""
     t = s.t[s.win] - s.t_step
     return {
         ("time", "time:before_step", "before the step"): t < 0,
@@ -162,6 +165,20 @@ def localise(data: GapData, residuals: Mapping[str, np.ndarray], *, min_ratio: f
         Least share of its channel's excess above noise a time or state region must hold
         to lead [-]; without one, the first by excess leads.
     """
+    infl_free, infl_step = _channel_inflation(data)
+    acc, totals = _accumulate(data, residuals, infl_free, infl_step)
+    found = _findings(acc, totals, min_samples=min_samples, min_ratio=min_ratio, alpha=alpha)
+    leaders = [f for f in found if f.significant and f.kind != "frequency" and f.share >= lead_share]
+    if leaders:
+        lead = max(leaders, key=lambda f: f.ratio)
+        found.remove(lead)
+        found.insert(0, lead)
+    return found, _channel_summary(data, residuals)
+
+
+def _channel_inflation(data: GapData) -> tuple[list[float], list[float]]:
+    """Per channel of the free and of the step runs, the median variance inflation of
+    the noise records of 50 samples or more (1 where there are none)."""
     infl_free = [1.0] * len(FREE_CHANNELS)
     if data.free_noise:
         for c in range(len(FREE_CHANNELS)):
@@ -172,12 +189,19 @@ def localise(data: GapData, residuals: Mapping[str, np.ndarray], *, min_ratio: f
         for c in range(2):
             vals = [inflation(s.noise[:, c]) for s in data.step if len(s.noise) >= 50]
             infl_step[c] = float(np.median(vals)) if vals else 1.0
+    return infl_free, infl_step
 
+
+def _accumulate(data: GapData, residuals: Mapping[str, np.ndarray], infl_free: Sequence[float],
+                 infl_step: Sequence[float]) -> tuple[dict[tuple[str, str, str, str], list], dict[str, list[float]]]:
+    """Per (channel, kind, key, label): [sum of squares, samples, run_id -> mean square,
+    inflation(, effective samples of a band)]; and per channel [sum of squares, samples,
+    inflation] over all its runs."""
     acc: dict[tuple[str, str, str, str], list] = {}
     totals: dict[str, list[float]] = {}
     for group, runs, chans, regions_of, infl in (
-        ("free", data.free, FREE_CHANNELS, _free_regions, infl_free),
-        ("step", data.step, STEP_CHANNELS, _step_regions, infl_step),
+        ("free", data.free, FREE_CHANNELS, free_regions, infl_free),
+        ("step", data.step, STEP_CHANNELS, step_regions, infl_step),
     ):
         for d in runs:
             r = residuals[d.run_id]
@@ -202,7 +226,12 @@ def localise(data: GapData, residuals: Mapping[str, np.ndarray], *, min_ratio: f
             for (lo, hi), (ratio2, n_eff, per_run, nb) in fr.items():
                 label = f"{lo:g}-{hi:g} Hz" if math.isfinite(hi) else f"above {lo:g} Hz"
                 acc[(ch, "frequency", f"frequency:{lo:g}-{hi:g}", label)] = [ratio2 * nb, nb, per_run, 1.0, n_eff]
+    return acc, totals
 
+
+def _findings(acc: Mapping[tuple[str, str, str, str], list], totals: Mapping[str, list[float]], *,
+              min_samples: int, min_ratio: float, alpha: float) -> list[Finding]:
+    """The regions as findings, significant first, then by excess (see the module doc)."""
     n_tests = max(1, len(acc))
     found = []
     for (ch, kind, key, label), a in acc.items():
@@ -220,12 +249,12 @@ def localise(data: GapData, residuals: Mapping[str, np.ndarray], *, min_ratio: f
         worst = tuple(k for k, _ in sorted(per_run.items(), key=lambda kv: -kv[1]))
         found.append(Finding(ch, kind, label, key, ratio, int(n), z, p, share, worst, sig))
     found.sort(key=lambda f: (not f.significant, -(f.ratio ** 2 - 1) * (f.share if f.share == f.share else 0.5)))
-    leaders = [f for f in found if f.significant and f.kind != "frequency" and f.share >= lead_share]
-    if leaders:
-        lead = max(leaders, key=lambda f: f.ratio)
-        found.remove(lead)
-        found.insert(0, lead)
+    return found
 
+
+def _channel_summary(data: GapData, residuals: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """Per channel: rms ratio, the floor's own standard error of it, whiteness and the
+    cross-correlation with the attitude (free runs)."""
     summary: dict[str, Any] = {}
     for group, runs, chans in (("free", data.free, FREE_CHANNELS), ("step", data.step, STEP_CHANNELS)):
         if not runs:
@@ -240,7 +269,7 @@ def localise(data: GapData, residuals: Mapping[str, np.ndarray], *, min_ratio: f
                            "floor_rms_se": float(fse) if data.floor_error else None,
                            **_whiteness(rs),
                            **(_xcorr(rs, [np.nan_to_num(d.y[:, c]) for d in runs]) if group == "free" else {})}
-    return found, summary
+    return summary
 
 
 def _bands(runs, residuals, data: GapData, group: str, c: int):
@@ -279,7 +308,7 @@ def _bands(runs, residuals, data: GapData, group: str, c: int):
             den += float(pn[m].sum())
             per_run[rid] = float(pr[m].sum() / max(pn[m].sum(), 1e-300))
             # Welch with 50 % overlap: about 2 n / nper segments, 2 dof per bin and segment
-            n_eff += m.sum() * max(1.0, 2.0 * n / nper) 
+            n_eff += m.sum() * max(1.0, 2.0 * n / nper)
         if den > 0 and n_eff > 0:
             out[(lo, hi)] = (num / den, n_eff, per_run, n_eff)
     return out

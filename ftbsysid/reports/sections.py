@@ -316,6 +316,8 @@ def gap_section(gap: Any) -> Section:
     the held-out residuals before and after the winner."""
     import base64
 
+    from ftbsysid.reports.gap_figures import gap_figures_png
+
     v = gap.verdict
     effect = str(v.get("effect", ""))
     ok = effect not in ("unexplained",)
@@ -348,7 +350,7 @@ def gap_section(gap: Any) -> Section:
     if gap.sindy:
         blocks.append(Items(tuple(f"hint ({ch}): {h['equation']} (R^2 {h['r2']:.2f})" for ch, h in gap.sindy.items()),
                             "note"))
-    for name, data in gap.figures_png().items():
+    for name, data in gap_figures_png(gap).items():
         blocks.append(Figure(f"gap-{name}", base64.b64encode(data).decode("ascii"),
                              f"gap diagnosis: {name}", "Held-out residuals in noise units, before and after the winner."))
     return Section("gap", "Sim-to-real gap", tuple(blocks))

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -42,6 +43,7 @@ def _bench(tmp_path, *args):
     return r, (json.loads(out.read_text()) if out.exists() else None)
 
 
+@pytest.mark.slow
 def test_null_case_claims_no_effect(tmp_path):
     r, doc = _bench(tmp_path, "--effects", "none")
     assert doc is not None, r.output
@@ -125,7 +127,7 @@ def test_a_bench_cut_short_resumes_without_rerunning_its_campaigns(tmp_path):
         ran.extend(t.key for t in tasks)
         return [BenchCase(t.injected, dict(t.values), t.seed, "none", plan=t.plan_tag, code="fake") for t in tasks]
 
-    full = run_bench(["sensor_lag", "tubing_stiffness_roll"], 2, out=tmp_path / "a", map=fake_map)
+    full = run_bench(["sensor_lag", "tubing_stiffness_roll"], 2, out=tmp_path / "a", executor=SimpleNamespace(map=fake_map))
     assert len(ran) == len(full.cases) == 8 and full.settings["code"] == code_digest()
     cut = BenchResult(full.cases[:2] + (BenchCase(full.cases[2].injected, dict(full.cases[2].values),
                                                    full.cases[2].seed, "error", plan=full.cases[2].plan,
@@ -133,7 +135,7 @@ def test_a_bench_cut_short_resumes_without_rerunning_its_campaigns(tmp_path):
     path = tmp_path / "cut.json"
     path.write_text(json.dumps(cut.to_dict()))
     ran.clear()
-    again = run_bench(["sensor_lag", "tubing_stiffness_roll"], 2, out=tmp_path / "b", map=fake_map,
+    again = run_bench(["sensor_lag", "tubing_stiffness_roll"], 2, out=tmp_path / "b", executor=SimpleNamespace(map=fake_map),
                       resume=read_bench(path), chunk=2)
     assert [c.key for c in again.cases] == [c.key for c in full.cases]
     assert ran == [c.key for c in full.cases[2:]]  # the error again, and the 5 never reached
@@ -143,7 +145,7 @@ def test_a_bench_cut_short_resumes_without_rerunning_its_campaigns(tmp_path):
     assert set(rows) >= {"none", "sensor_lag", "tubing_stiffness_roll@roll45", "none@roll45"}, rows
     assert rows["tubing_stiffness_roll@roll45"][0] == "2" and rows["none@roll45"][0] == "2"  # verdict none, 2 seeds
     with pytest.raises(BenchError, match="second_round"):
-        run_bench(["sensor_lag"], 2, out=tmp_path / "c", map=fake_map, resume=cut, second_round=False)
+        run_bench(["sensor_lag"], 2, out=tmp_path / "c", executor=SimpleNamespace(map=fake_map), resume=cut, second_round=False)
     (tmp_path / "bad.json").write_text("[1, 2]")
     with pytest.raises(BenchError, match="bad.json"):
         read_bench(tmp_path / "bad.json")
@@ -169,11 +171,11 @@ def test_a_bench_split_by_seed_makes_the_same_campaigns(tmp_path):
         ran.extend(t.key for t in tasks)
         return [BenchCase(t.injected, dict(t.values), t.seed, "none", plan=t.plan_tag, code="fake") for t in tasks]
 
-    head = run_bench(names, 1, out=tmp_path / "c", map=fake_map)
-    rest = run_bench(names, 2, out=tmp_path / "d", map=fake_map, first_seed=1)
+    head = run_bench(names, 1, out=tmp_path / "c", executor=SimpleNamespace(map=fake_map))
+    rest = run_bench(names, 2, out=tmp_path / "d", executor=SimpleNamespace(map=fake_map), first_seed=1)
     assert rest.settings["first_seed"] == 1 and "seeds = 2 (1..2)" in rest.report().splitlines()[0]
     ran.clear()
-    joined = run_bench(names, 3, out=tmp_path / "e", map=fake_map, resume=[head, rest])
+    joined = run_bench(names, 3, out=tmp_path / "e", executor=SimpleNamespace(map=fake_map), resume=[head, rest])
     assert ran == [] and [c.key for c in joined.cases] == [t.key for t in whole]
     with pytest.raises(BenchError, match="first-seed"):
         bench_tasks(names, 1, out=tmp_path / "f", first_seed=-1)

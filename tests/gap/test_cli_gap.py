@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from ftbsysid.datasets import load_truth
 from ftbsysid.model.effects import EFFECTS
 
 
+@pytest.mark.slow
 def test_gap_cli_writes_findings_candidates_verdict(gravity_campaign, tmp_path):
     from ftbsysid.cli import app
 
@@ -38,6 +40,7 @@ def test_gap_cli_writes_findings_candidates_verdict(gravity_campaign, tmp_path):
     assert r2.exit_code == 2
 
 
+@pytest.mark.slow
 def test_gap_cli_unknown_holdout_is_a_usage_error(gravity_campaign, tmp_path):
     """A --holdout run id the campaign does not have: one line, exit 2, no traceback."""
     from ftbsysid.cli import app

@@ -45,7 +45,7 @@ def test_lags_start_from_the_blowing_before_release(closed_loop_campaign):
     ts = truth.series(run.run_id)
     i0 = int(np.argmin(np.abs(ts["t"] - d.t0)))
     # the truth's command: the blowing log's record of a faster controller aliases its
-    # chatter (see the closing note of issue 4), which is not what is tested here
+    # chatter, which is not what is tested here
     d = replace(d, cmu=np.ascontiguousarray(ts["cmu_command"][i0:i0 + d.t.size]))
     tables = truth.tables()
 

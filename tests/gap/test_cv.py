@@ -1,11 +1,10 @@
 """The cross-validation's fold refits (anchored at the full fit) and the base fit that a
 candidate's path can improve on.
 
-Both come from the blind bench (2026-12-13, aero_hysteresis seed 1: truth 0.64 / -0.46):
-a fold refit on two free runs walked the hysteresis from 0.61 to the bound -0.9 for 0.7
-of training chi-square and predicted the withheld run 3800 noise units worse, and a
-Coulomb torque fitted to 2e-6 N m "won" 400 chi-square units (LR p 1e-66) because its
-start path found a better basin of the base model than the base's own fit.
+Unanchored, a fold refit on half the runs drifts along the directions its training runs
+do not determine and predicts the withheld runs badly; and a candidate whose start path
+finds a better basin of the base model than the base's own fit would "win" by that
+basin, not by its effect.
 """
 
 from __future__ import annotations
@@ -18,7 +17,7 @@ import pytest
 import ftbsysid
 from ftbsysid.datasets import load_truth
 from ftbsysid.gap.data import gap_data
-from ftbsysid.gap.diagnose import _better_base
+from ftbsysid.gap.basefit import better_base
 from ftbsysid.gap.refit import refit, residuals_by_run
 from ftbsysid.model.params import PACKED_NAMES, pack_params
 
@@ -32,6 +31,7 @@ def null_data(null_campaign):
     return gap_data(camp), truth.tables(), pack_params(truth.spec.model)
 
 
+@pytest.mark.slow
 def test_anchor_holds_where_asked_and_yields_to_the_data(null_data):
     """A prior N(mu, s) on tau_phi: with s a thousandth of the data's own standard error
     the refit stays within 3 s of mu (the data's pull moves it by about s^2 / se^2 of
@@ -65,18 +65,18 @@ def test_a_better_basin_found_by_a_candidate_becomes_the_base(null_data, monkeyp
     data, tables, theta = null_data
     off = theta.copy()
     off[TAU] *= 1.4
-    import ftbsysid.gap.refit as rf
+    import ftbsysid.gap.lm as lm
 
     with monkeypatch.context() as m:
-        m.setattr(rf, "_EXTEND", 1)  # one iteration and no more (the budget's extension off)
+        m.setattr(lm, "EXTEND", 1)  # one iteration and no more (the budget's extension off)
         short = refit(data, tables, off, None, max_nfev=1)
     good = refit(data, tables, theta, None, max_nfev=20)
     assert short.chi2 > good.chi2 + 100
     nil = dataclasses.replace(good, effect="coulomb_friction_gamma", values={"coulomb_gamma": 0.0})
     res = residuals_by_run(data, tables, short)
-    better = _better_base(data, tables, short, res, {"coulomb_friction_gamma": nil}, 10.0, 20, map)
+    better = better_base(data, tables, short, res, {"coulomb_friction_gamma": nil}, 10.0, 20)
     assert better is not None and better.effect is None
     assert better.chi2 < short.chi2 - 10.0
     assert better.chi2 == pytest.approx(good.chi2, abs=20.0)
-    assert _better_base(data, tables, good, residuals_by_run(data, tables, good),
-                        {"coulomb_friction_gamma": nil}, 10.0, 20, map) is None
+    assert better_base(data, tables, good, residuals_by_run(data, tables, good),
+                       {"coulomb_friction_gamma": nil}, 10.0, 20) is None

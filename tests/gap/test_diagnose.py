@@ -13,6 +13,9 @@ from __future__ import annotations
 
 import pytest
 
+#: Whole diagnoses: tens of seconds to minutes each.
+pytestmark = pytest.mark.slow
+
 
 def test_blowing_dead_time_is_named(dead_time_campaign, diagnose_blind):
     res = diagnose_blind(dead_time_campaign, ("blowing_dead_time", "blowing_second_order", "sensor_lag"),
@@ -38,7 +41,7 @@ def test_cancellation_gravity_is_named_and_closes_the_gap(gravity_campaign, diag
     top = next(f for f in res.findings if f.significant)
     assert top.channel in ("phi", "gamma") and top.ratio > 10
     w = res.candidates[0]
-    assert w.gap_closed > 0.7  # the bar: >= 70 % of the gap above noise
+    assert w.gap_closed > 0.7  # the bench's bar: >= 70 % of the gap above noise
     assert w.rms_after["gamma"] < 2.0 < w.rms_before["gamma"]
     assert res.augmented["parameters"]["dk_G"]["value"] == pytest.approx(dk)
     # one effect in the truth: the second round, on top of the winner, names nothing
@@ -52,11 +55,10 @@ def test_coulomb_friction_gamma_is_named(coulomb_campaign, diagnose_blind):
                          second_round=False)
     assert res.verdict["effect"] == "coulomb_friction_gamma", res.report()
     c = res.verdict["parameters"]["coulomb_gamma"]["value"]
-    # measured 3.997e-3, 98 % of the held-out gap closed. Before the scanned start from
-    # the base model as given, the refit stopped at 3.2-3.4e-3 (65-68 % closed): from the
-    # refitted base, whose damping had taken up part of the friction, no path led on
+    # the scanned start from the base model as given must reach it: from the refitted
+    # base, whose damping takes up part of the friction, no path leads on
     assert abs(c - 0.004) < 0.0003
-    assert res.candidates[0].gap_closed > 0.7  # the bar
+    assert res.candidates[0].gap_closed > 0.7  # the bench's bar
 
 
 def test_no_effect_gives_none(null_campaign, diagnose_blind):

@@ -4,6 +4,11 @@ run on different test workers (``--dist loadfile`` keeps a file on one)."""
 
 from __future__ import annotations
 
+import pytest
+
+#: Whole diagnoses: tens of seconds to minutes each.
+pytestmark = pytest.mark.slow
+
 
 def test_two_effects_are_both_named(gravity_dead_time_campaign, diagnose_blind):
     """Residual gravity (0.05 N m) in the free runs and a 20 ms blowing dead time at the

@@ -62,7 +62,7 @@ def test_the_bench_tabulates_the_truth_only_over_its_sweeps_for_this_effect(tmp_
 def test_a_bend_beyond_the_tables_is_testable_and_recovered(bent, straight):
     """On the narrowed tables the free runs' divergence leaves the gamma range (testable);
     the refit finds the bend within 3 of its standard errors (colour-scaled by 1.5) and
-    resolves it (se below a tenth of the value; measured 1.0001 +- 0.0029 white), and on
+    resolves it (se below a tenth of the value), and on
     the straight campaign both bends are within 3 standard errors of 0. The bent
     campaign's runs stay within phi +-20 deg: its roll bend is held at 0, not fitted (a
     field without data would keep its start, -0.02 here, and act on any withheld run that
@@ -70,7 +70,7 @@ def test_a_bend_beyond_the_tables_is_testable_and_recovered(bent, straight):
     of the samples, and it is fitted. With the wide tables the campaign cannot test the
     effect at all."""
     from ftbsysid.datasets import CampaignSpec, truth_tables
-    from ftbsysid.gap.refit import beyond_tables
+    from ftbsysid.gap.starts import beyond_tables
 
     for folder, truth_gamma, unfitted in ((bent, 1.0, ("bend_phi",)), (straight, 0.0, ())):
         camp = ftbsysid.load_campaign(folder)

@@ -1,11 +1,86 @@
-"""The refits' Levenberg-Marquardt: a budget spent while the path still falls fast is
-extended (up to 3 times), a path that has slowed down stops at the budget."""
+"""The refits' Levenberg-Marquardt (:mod:`ftbsysid.gap.lm`) against certified values of
+the NIST StRD nonlinear regression sets Misra1a and BoxBOD (``y = b1 (1 - exp(-b2 x))``),
+and its iteration budget: extended while the path still falls fast, kept when it has
+slowed down."""
 
 from __future__ import annotations
 
-import numpy as np
+import re
+from pathlib import Path
 
-from ftbsysid.gap import refit as rf
+import numpy as np
+import pytest
+
+from ftbsysid.gap import lm
+
+#: The certified files sit in ``shared/`` beside the clone (``<root>/../shared``); a
+#: worktree nested deeper finds them in the first ancestor that has them.
+_ROOT = Path(__file__).resolve().parents[2]
+NIST = next((a / "shared/reference/nist" for a in _ROOT.parents if (a / "shared/reference/nist").is_dir()),
+            _ROOT.parent / "shared/reference/nist")
+
+
+def _read(name: str) -> tuple[np.ndarray, np.ndarray, list[np.ndarray], np.ndarray, np.ndarray]:
+    """(x, y, [start 1, start 2], certified estimates, certified standard deviations) of
+    a NIST StRD file."""
+    path = NIST / f"{name}.dat"
+    assert path.is_file(), f"{path}: the NIST StRD reference is missing (shared/ must sit beside the clone)"
+    starts: list[list[float]] = [[], []]
+    cert, sd, data = [], [], []
+    in_data = False
+    for line in path.read_text().splitlines():
+        m = re.match(r"\s*b\d\s*=\s*(\S+)\s+(\S+)\s+(\S+)\s+(\S+)\s*$", line)
+        if m:
+            starts[0].append(float(m[1]))
+            starts[1].append(float(m[2]))
+            cert.append(float(m[3]))
+            sd.append(float(m[4]))
+        elif re.match(r"Data:\s+y\s+x\s*$", line):
+            in_data = True
+        elif in_data and line.strip():
+            y, x = map(float, line.split())
+            data.append((x, y))
+    xy = np.array(data)
+    return xy[:, 0], xy[:, 1], [np.array(s) for s in starts], np.array(cert), np.array(sd)
+
+
+def _fit(name: str, start: int) -> tuple[lm.LMSolution, np.ndarray, np.ndarray, np.ndarray]:
+    x, y, starts, cert, sd = _read(name)
+
+    def fun(b: np.ndarray) -> np.ndarray:
+        return y - b[0] * (1.0 - np.exp(-b[1] * x))
+
+    def jac(b: np.ndarray, _r: np.ndarray) -> np.ndarray:
+        e = np.exp(-b[1] * x)
+        return np.column_stack([-(1.0 - e), -b[0] * x * e])
+
+    x0 = starts[start]
+    inf = np.full(2, np.inf)
+    with np.errstate(over="ignore", invalid="ignore"):
+        sol = lm.levenberg_marquardt(fun, jac, x0, -inf, inf, np.abs(x0), 200, rtol=1e-15, min_gain=0.0)
+    # standard errors from the Gauss-Newton covariance, sigma^2 = RSS / (n - p)
+    H, _ = lm.gram(sol.jac)
+    rss = float(sol.fun @ sol.fun)
+    se = np.sqrt(np.diag(np.linalg.inv(H)) * rss / (x.size - 2))
+    return sol, se, cert, sd
+
+
+@pytest.mark.parametrize("name, start", [("Misra1a", 0), ("Misra1a", 1), ("BoxBOD", 1)])
+def test_certified_estimates_and_standard_deviations(name, start):
+    sol, se, cert, sd = _fit(name, start)
+    assert sol.status in (1, 2), sol
+    np.testing.assert_allclose(sol.x, cert, rtol=1e-6)
+    np.testing.assert_allclose(se, sd, rtol=1e-3)
+
+
+@pytest.mark.xfail(strict=True, reason="from BoxBOD's start 1 (b1 = b2 = 1) the first steps take b2 to the "
+                   "plateau where exp(-b2 x) vanishes for every x (b2 about 51, b1 the mean of y), where no "
+                   "downhill step is left; MINPACK's lmder stops there too. The refits start near their "
+                   "optimum (warm starts, scanned basins), so their numbers are kept")
+def test_boxbod_start_1():
+    sol, se, cert, sd = _fit("BoxBOD", 0)
+    np.testing.assert_allclose(sol.x, cert, rtol=1e-6)
+    np.testing.assert_allclose(se, sd, rtol=1e-3)
 
 
 def _rosenbrock():
@@ -20,10 +95,10 @@ def test_a_budget_spent_on_a_steep_path_is_extended(monkeypatch):
     fun, jac = _rosenbrock()
     lo, hi, sc = np.full(2, -10.0), np.full(2, 10.0), np.ones(2)
     x0 = np.array([-1.2, 1.0])
-    monkeypatch.setattr(rf, "_EXTEND", 1)
-    short = rf._lm(fun, jac, x0, lo, hi, sc, 4)
-    monkeypatch.setattr(rf, "_EXTEND", 3)
-    longer = rf._lm(fun, jac, x0, lo, hi, sc, 4)
+    monkeypatch.setattr(lm, "EXTEND", 1)
+    short = lm.levenberg_marquardt(fun, jac, x0, lo, hi, sc, 4)
+    monkeypatch.setattr(lm, "EXTEND", 3)
+    longer = lm.levenberg_marquardt(fun, jac, x0, lo, hi, sc, 4)
     c_short, c_long = float(short.fun @ short.fun), float(longer.fun @ longer.fun)
     assert short.status == 0  # stopped by the budget, still far from (1, 1)
     assert c_long < 0.5 * c_short
@@ -41,7 +116,7 @@ def test_a_slow_path_stops_at_the_budget(monkeypatch):
     jac = lambda x, r: np.vstack([np.zeros((1, 2)), jac0(x, r)])  # noqa: E731
     lo, hi, sc = np.full(2, -10.0), np.full(2, 10.0), np.ones(2)
     x0 = np.array([-1.2, 1.0])
-    a = rf._lm(fun, jac, x0, lo, hi, sc, 4)
-    monkeypatch.setattr(rf, "_EXTEND", 1)
-    b = rf._lm(fun, jac, x0, lo, hi, sc, 4)
+    a = lm.levenberg_marquardt(fun, jac, x0, lo, hi, sc, 4)
+    monkeypatch.setattr(lm, "EXTEND", 1)
+    b = lm.levenberg_marquardt(fun, jac, x0, lo, hi, sc, 4)
     assert a.status == b.status == 0 and a.nfev == b.nfev and np.allclose(a.x, b.x)

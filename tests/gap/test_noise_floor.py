@@ -132,6 +132,7 @@ def test_a_short_record_has_an_unknown_floor_error():
     assert err[0].pool != err[1].pool
 
 
+@pytest.mark.slow
 def test_floor_error_matches_the_in_motion_noise(small_plan):
     """Truth-based: the generator knows the noiseless histories, so the chi-square of the
     free runs' real in-motion noise (measured minus true, over the floor) is known. Its
@@ -172,7 +173,7 @@ def test_floor_error_matches_the_in_motion_noise(small_plan):
                     sizes.append(run.t.size)
                 sd = chi2_noise_sd(data.floor_error, [r.run_id for r in data.free], sizes, c)
                 zs.append((chi - sum(sizes)) / sd)
-    zs = np.array(zs).reshape(-1, 3)  # measured: means 0.13, 0.02, -0.18; sds 0.79, 1.25, 1.23
+    zs = np.array(zs).reshape(-1, 3)
     assert np.all(np.abs(zs.mean(axis=0)) < 0.9), zs  # 3 standard errors of a mean of 12
     assert np.all((0.5 < zs.std(axis=0, ddof=1)) & (zs.std(axis=0, ddof=1) < 1.7)), zs
     assert abs(zs.mean()) < 0.6 and 0.6 < zs.std(ddof=1) < 1.6, zs

@@ -139,7 +139,7 @@ def _fit_doc(tmp_path, folder):
 
 
 def test_gap_closed_counts_only_channels_the_candidate_demonstrably_changes():
-    """``_closed`` on constructed held-out residuals (4000 samples per channel, unit noise
+    """``gap_closed`` on constructed held-out residuals (4000 samples per channel, unit noise
     ``e`` scaled to sum e^2 = N exactly, model errors orthogonal to it, so every chi-square
     is exact):
 
@@ -159,7 +159,7 @@ def test_gap_closed_counts_only_channels_the_candidate_demonstrably_changes():
     m`` (it leaves 50, within the noise): all the data can show is closed, 1."""
     import types
 
-    from ftbsysid.gap.diagnose import _closed
+    from ftbsysid.gap.scoring import gap_closed
 
     rng = np.random.default_rng(3)
     n = 4000
@@ -183,11 +183,11 @@ def test_gap_closed_counts_only_channels_the_candidate_demonstrably_changes():
     data = types.SimpleNamespace(free=[types.SimpleNamespace(run_id="a"), types.SimpleNamespace(run_id="b")],
                                  step=[], floor_error={})
     split = lambda x: {"a": x[: n // 2], "b": x[n // 2:]}  # noqa: E731
-    assert _closed(data, split(before), split(after)) == pytest.approx(4670 / 5120, abs=1e-3)
-    assert _closed(data, split(before[:, 1:2]), split(after[:, 1:2])) == 0.0
-    assert _closed(data, split(before[:, :1]), split(after[:, :1])) == pytest.approx(0.91, abs=1e-3)
+    assert gap_closed(data, split(before), split(after)) == pytest.approx(4670 / 5120, abs=1e-3)
+    assert gap_closed(data, split(before[:, 1:2]), split(after[:, 1:2])) == 0.0
+    assert gap_closed(data, split(before[:, :1]), split(after[:, :1])) == pytest.approx(0.91, abs=1e-3)
     close = (e[:, 0] + 0.1 * m)[:, None]
-    assert _closed(data, split(before[:, :1]), split(close)) == 1.0
+    assert gap_closed(data, split(before[:, :1]), split(close)) == 1.0
 
 
 def test_gap_closed_leaves_what_the_floor_error_allows():
@@ -202,7 +202,7 @@ def test_gap_closed_leaves_what_the_floor_error_allows():
     import types
 
     from ftbsysid.gap.data import FloorError, chi2_noise_sd
-    from ftbsysid.gap.diagnose import _closed
+    from ftbsysid.gap.scoring import gap_closed
 
     rng = np.random.default_rng(4)
     n = 4000
@@ -215,16 +215,16 @@ def test_gap_closed_leaves_what_the_floor_error_allows():
     split = lambda x: {"a": x[: n // 2], "b": x[n // 2:]}  # noqa: E731
     runs = [types.SimpleNamespace(run_id="a"), types.SimpleNamespace(run_id="b")]
     bare = types.SimpleNamespace(free=runs, step=[], floor_error={})
-    assert _closed(bare, split(before), split(after)) == pytest.approx(0.88, abs=1e-3)
+    assert gap_closed(bare, split(before), split(after)) == pytest.approx(0.88, abs=1e-3)
 
     def errs(pools):
         return {r: FloorError(np.array([0.05]), np.array([1.0]), (p,)) for r, p in zip("ab", pools)}
 
     pooled = types.SimpleNamespace(free=runs, step=[], floor_error=errs(["f:0:0", "f:0:0"]))
     assert chi2_noise_sd(pooled.floor_error, ["a", "b"], [2000, 2000], 0) == pytest.approx(math.sqrt(48000))
-    assert _closed(pooled, split(before), split(after)) == 1.0
+    assert gap_closed(pooled, split(before), split(after)) == 1.0
     apart = types.SimpleNamespace(free=runs, step=[], floor_error=errs(["f:0:0", "f:1:0"]))
-    assert _closed(apart, split(before), split(after)) == pytest.approx(0.88, abs=1e-3)
+    assert gap_closed(apart, split(before), split(after)) == pytest.approx(0.88, abs=1e-3)
 
 
 def test_the_leading_finding_is_the_most_intense_of_overlapping_regions(null_data):

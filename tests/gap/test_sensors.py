@@ -43,12 +43,12 @@ def _true_model_gdd(folder):
     return data, {d.run_id: res[d.run_id][:, GDD] for d in data.free}
 
 
+@pytest.mark.slow
 def test_the_true_model_leaves_only_noise_in_gamma_dd(bench_null, monkeypatch):
     """Under the generator's own model (initial conditions fitted) the accelerometer's
     residual is its noise: rms 1 +- 0.15 per run (some 1500 coloured samples: the rms
     scatters by some 3 %, the locked record's floor by as much again), and no sample
-    beyond 6 floors (the largest of ~1500 normal samples is about 3.5; measured 3.2 to
-    4.3). Compared from the release itself, the first sample of run_0011 is 16 floors off:
+    beyond 6 floors (the largest of ~1500 normal samples is about 3.5). Compared from the release itself, the first sample of run_0011 is 16 floors off:
     gamma_dd steps at release and the reader's boxcar smears the step into that sample;
     the test checks that it does, so that it can tell the two apart."""
     data, res = _true_model_gdd(bench_null)
@@ -67,6 +67,7 @@ def test_the_true_model_leaves_only_noise_in_gamma_dd(bench_null, monkeypatch):
     assert max(float(np.max(np.abs(r[:3]))) for r in res0.values()) > 8.0
 
 
+@pytest.mark.slow
 def test_an_accelerometer_scale_error_is_testable_and_recovered(accel_campaign, null_campaign):
     """A 3 % scale error is fitted within 3 of its standard errors (colour-scaled by
     1.5, above the records' measured variance inflation of some 1.3) and resolved (its

@@ -19,7 +19,8 @@ import ftbsysid
 from ftbsysid.datasets import load_truth
 from ftbsysid.gap.candidates import folds
 from ftbsysid.gap.data import gap_data
-from ftbsysid.gap.refit import _EFFECT_BOUNDS, refit, scan_grid, scan_start
+from ftbsysid.gap.refit import refit
+from ftbsysid.gap.starts import EFFECT_BOUNDS, scan_grid, scan_start
 from ftbsysid.model.effects import EFFECTS
 from ftbsysid.model.params import pack_params
 
@@ -51,7 +52,7 @@ def test_scan_grid_spans_twice_the_realistic_range(name):
     grid = scan_grid(name)
     for f, lo, hi in EFFECTS[name].ranges:
         vals = np.array([g[f] for g in grid])
-        b_lo, b_hi = _EFFECT_BOUNDS[f]
+        b_lo, b_hi = EFFECT_BOUNDS[f]
         assert np.all((vals >= b_lo) & (vals <= b_hi))
         if f == "blowing_wn":
             # uniform in the time scale 1/wn up to twice the slowest realistic response
