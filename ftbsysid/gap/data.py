@@ -30,6 +30,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ftbsysid.fits.free import FreeRunData, prepare_free_runs
+from ftbsysid.uncertainty.colored import autocorrelation
 
 #: Channels of the free runs (fitted) and of the step runs (increments). The free runs'
 #: balance moment about the gamma axis is compared too (as ``M_gamma_free``, to keep it
@@ -418,8 +419,11 @@ def pooled_sigma(sigmas: Sequence[np.ndarray], records: Sequence[np.ndarray], le
 def significant_acf(x: np.ndarray, max_lag: int = 50) -> tuple[np.ndarray, int]:
     """Autocorrelation of ``x`` at lags 1, 2, ... up to the first one whose value is
     inside the white-noise bound ``2 / sqrt(n)`` (that lag excluded), and the window
-    length L + 1 of :func:`inflation`'s Bartlett weights. Empty for fewer than 20 finite
-    samples or a constant record."""
+    length L + 1 of :func:`inflation`'s Bartlett weights (L = min(max_lag, n / 4)).
+
+    The biased sample autocorrelation is
+    :func:`ftbsysid.uncertainty.colored.autocorrelation`'s, over the record's variance.
+    Empty for fewer than 20 finite samples or a constant record."""
     x = np.asarray(x, float)
     x = x[np.isfinite(x)]
     n = x.size
@@ -430,8 +434,7 @@ def significant_acf(x: np.ndarray, max_lag: int = 50) -> tuple[np.ndarray, int]:
     if v <= 0:
         return np.zeros(0), 1
     L = min(max_lag, n // 4)
-    f = np.fft.rfft(x, 2 * n)
-    acf = np.fft.irfft(f * np.conj(f))[: L + 1] / v
+    acf = autocorrelation(x, L)[:, 0, 0] * (n / v)
     bound = 2.0 / math.sqrt(n)
     k = 1
     while k <= L and abs(acf[k]) >= bound:

@@ -177,3 +177,18 @@ def test_floor_error_matches_the_in_motion_noise(small_plan):
     assert np.all(np.abs(zs.mean(axis=0)) < 0.9), zs  # 3 standard errors of a mean of 12
     assert np.all((0.5 < zs.std(axis=0, ddof=1)) & (zs.std(axis=0, ddof=1) < 1.7)), zs
     assert abs(zs.mean()) < 0.6 and 0.6 < zs.std(ddof=1) < 1.6, zs
+
+
+def test_significant_acf_is_the_sample_autocorrelation_up_to_the_white_bound():
+    """The correlation of an MA(4) record (rho_k = (5 - k) / 5 up to lag 4, 0 beyond)
+    is the direct sum ``sum x_i x_(i+k) / sum x_i^2`` at every lag it keeps, and it stops
+    at the first lag inside the white-noise bound ``2 / sqrt(n)``."""
+    from ftbsysid.gap.data import significant_acf
+
+    x = np.convolve(np.random.default_rng(7).standard_normal(4004), np.ones(5), "valid")
+    rho, window = significant_acf(x)
+    xc = x - x.mean()
+    direct = np.array([xc[:-k] @ xc[k:] for k in range(1, 60)]) / (xc @ xc)
+    assert window == 51
+    assert 4 <= rho.size <= 8 and abs(direct[rho.size]) < 2 / np.sqrt(x.size) <= np.min(np.abs(direct[:rho.size]))
+    np.testing.assert_allclose(rho, direct[:rho.size], rtol=0, atol=1e-12)
