@@ -1,48 +1,18 @@
-"""Where the candidate refits start and how the runs are split: the parts of the diagnosis
-that decide whether a large effect is found at all.
-
-Two failures of the blind bench (2026-12-13) motivate these tests: a Coulomb torque of 4
-typical values in the gamma bearing fitted to a third of its value from a start at the
-typical value, and folds that put every blown free run in one fold (the bench's plan
-alternates blowing off and on), so that each fold was scored on extrapolation to the
-other blowing level.
-"""
+"""Where the candidate refits start: the scan grid over the effect's range and the scanned
+start that finds a large effect a local refit from the typical value would miss."""
 
 from __future__ import annotations
-
-import dataclasses
 
 import numpy as np
 import pytest
 
 import ftbsysid
 from ftbsysid.datasets import load_truth
-from ftbsysid.gap.candidates import folds
 from ftbsysid.gap.data import gap_data
 from ftbsysid.gap.refit import refit
 from ftbsysid.gap.starts import EFFECT_BOUNDS, scan_grid, scan_start
 from ftbsysid.model.effects import EFFECTS
 from ftbsysid.model.params import pack_params
-
-
-def test_folds_are_stratified_by_blowing(null_campaign):
-    """Free runs blowing off, on, off, on (the bench's plan): each fold must hold one of
-    each; dealing the runs round robin in file order puts both blown runs in one fold."""
-    data = gap_data(ftbsysid.load_campaign(null_campaign))
-    assert len(data.free) == 4
-    blown = tuple(dataclasses.replace(d, cmu=np.full_like(d.cmu, 0.02)) if i % 2 else d
-                  for i, d in enumerate(data.free))
-    data = dataclasses.replace(data, free=blown)
-    level = {d.run_id: float(np.mean(d.cmu)) for d in data.free}
-    splits = folds(data, 2)
-    assert len(splits) == 2
-    for train, test in splits:
-        for ids in (train, test):
-            levels = sorted(level[r] for r in ids if r in level)
-            assert levels == pytest.approx([0.0, 0.02]), (ids, levels)
-    # every run is withheld exactly once
-    held = [r for _tr, te in splits for r in te]
-    assert sorted(held) == sorted(data.run_ids)
 
 
 @pytest.mark.parametrize("name", [n for n in EFFECTS if n != "accel_scale"])

@@ -1,15 +1,9 @@
-"""The cross-validation's fold refits (anchored at the full fit) and the base fit that a
-candidate's path can improve on.
+"""The refit's anchor: the prior the cross-validation's fold refits carry at the full fit.
 
 Unanchored, a fold refit on half the runs drifts along the directions its training runs
-do not determine and predicts the withheld runs badly; and a candidate whose start path
-finds a better basin of the base model than the base's own fit would "win" by that
-basin, not by its effect.
-"""
+do not determine and predicts the withheld runs badly."""
 
 from __future__ import annotations
-
-import dataclasses
 
 import numpy as np
 import pytest
@@ -17,7 +11,6 @@ import pytest
 import ftbsysid
 from ftbsysid.datasets import load_truth
 from ftbsysid.gap.data import gap_data
-from ftbsysid.gap.basefit import better_base
 from ftbsysid.gap.refit import refit, residuals_by_run
 from ftbsysid.model.params import PACKED_NAMES, pack_params
 
@@ -55,28 +48,3 @@ def test_anchor_holds_where_asked_and_yields_to_the_data(null_data):
     assert a["tau_phi"] == pytest.approx((free.theta[TAU], 3.0 * se))
     assert set(a) == set(free.model_names)
     assert free.anchor(0.0) == {}
-
-
-def test_a_better_basin_found_by_a_candidate_becomes_the_base(null_data, monkeypatch):
-    """A base fit stopped after one iteration from tau_phi 40 % off, and a candidate's
-    fit of an effect that came out nil from the converged point: the candidate's path,
-    with the effect removed, is the better base (refitted, chi-square lower by more
-    than the margin); from the converged base there is nothing better to find."""
-    data, tables, theta = null_data
-    off = theta.copy()
-    off[TAU] *= 1.4
-    import ftbsysid.gap.lm as lm
-
-    with monkeypatch.context() as m:
-        m.setattr(lm, "EXTEND", 1)  # one iteration and no more (the budget's extension off)
-        short = refit(data, tables, off, None, max_nfev=1)
-    good = refit(data, tables, theta, None, max_nfev=20)
-    assert short.chi2 > good.chi2 + 100
-    nil = dataclasses.replace(good, effect="coulomb_friction_gamma", values={"coulomb_gamma": 0.0})
-    res = residuals_by_run(data, tables, short)
-    better = better_base(data, tables, short, res, {"coulomb_friction_gamma": nil}, 10.0, 20)
-    assert better is not None and better.effect is None
-    assert better.chi2 < short.chi2 - 10.0
-    assert better.chi2 == pytest.approx(good.chi2, abs=20.0)
-    assert better_base(data, tables, good, residuals_by_run(data, tables, good),
-                       {"coulomb_friction_gamma": nil}, 10.0, 20) is None

@@ -1,4 +1,5 @@
-"""The noise floor the gap diagnosis measures every residual against (``gap.data``)."""
+"""The runs of a diagnosis and the noise floor it measures every residual against
+(``gap.data``); the campaign spec's effects section that makes the gap tests' campaigns."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ftbsysid.gap.data import floor_errors, floor_pools, pooled_sigma, variance_inflation
+from ftbsysid.datasets import BadSpec, CampaignSpec
+from ftbsysid.gap.data import floor_errors, floor_pools, inflation, pooled_sigma, variance_inflation
 
 
 def _records(rng, sigmas, n=400):
@@ -192,3 +194,24 @@ def test_significant_acf_is_the_sample_autocorrelation_up_to_the_white_bound():
     assert window == 51
     assert 4 <= rho.size <= 8 and abs(direct[rho.size]) < 2 / np.sqrt(x.size) <= np.min(np.abs(direct[:rho.size]))
     np.testing.assert_allclose(rho, direct[:rho.size], rtol=0, atol=1e-12)
+
+
+def test_spec_effects_section_round_trips():
+    spec = CampaignSpec.from_dict({"effects": {"T_d": 0.005}})
+    assert spec.effects.T_d == 0.005 and spec.effects.active() == ("blowing_dead_time",)
+    assert spec.to_dict()["effects"]["T_d"] == 0.005
+    assert CampaignSpec().updated(spec.to_dict()).effects == spec.effects
+    with pytest.raises(BadSpec, match="T_d"):
+        CampaignSpec.from_dict({"effects": {"T_d": -1.0}})
+    with pytest.raises(BadSpec, match="bogus"):
+        CampaignSpec.from_dict({"effects": {"bogus": 1.0}})
+
+
+def test_inflation_of_white_and_coloured_noise():
+    rng = np.random.default_rng(1)
+    w = rng.standard_normal(5000)
+    assert inflation(w) < 1.2
+    ar = np.zeros(5000)
+    for i in range(1, 5000):  # AR(1), rho = 0.8: inflation (1 + rho) / (1 - rho) = 9
+        ar[i] = 0.8 * ar[i - 1] + w[i]
+    assert 5.0 < inflation(ar) < 12.0

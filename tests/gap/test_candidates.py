@@ -1,0 +1,87 @@
+"""Testability of the candidates on a campaign, the folds by run, the likelihood-ratio
+p-values, and the CLI's refusal of an unknown candidate."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+import ftbsysid
+from ftbsysid.datasets import load_truth
+from ftbsysid.gap import candidates as cand
+from ftbsysid.gap.candidates import folds, p_value
+from ftbsysid.gap.data import gap_data
+from ftbsysid.model import StaticTables
+
+
+@pytest.fixture(scope="module")
+def null_data(null_campaign):
+    return gap_data(ftbsysid.load_campaign(null_campaign)), load_truth(null_campaign)
+
+
+def test_untestable_effects_are_named_with_the_reason(null_data):
+    data, truth = null_data
+    tables = truth.tables()  # covers phi +-110, gamma +-35 deg: wider than any free run
+    assert max(abs(d.eq["phi"]).max() for d in data.free) < math.radians(40)
+    assert "40 deg" in cand.testability("tubing_stiffness_roll", data, tables)
+    assert "range" in cand.testability("static_extrapolation", data, tables)
+    assert cand.testability("accel_scale", data, tables) is None  # the free runs' gamma_dd shows it
+    assert cand.testability("blowing_dependent_damping", data, tables) is not None  # free runs unblown
+    assert cand.testability("blowing_dead_time", data, tables) is None  # the step runs show it
+    assert cand.testability("coulomb_friction_gamma", data, tables) is None
+    # a table narrower than the free motion (gamma +-10 deg) makes the extrapolation testable
+    narrow = StaticTables.from_function(truth.spec.aero.gamma_moment, np.radians(np.arange(-30, 31, 5.0)),
+                                        np.radians(np.arange(-10, 11, 5.0)), np.array([0.0, 0.02]))
+    assert cand.testability("static_extrapolation", data, narrow) is None
+
+
+def test_boundary_p_value_is_half_the_chi2():
+    from scipy import stats
+
+    assert p_value("blowing_dead_time", 4.0, 1)[0] == pytest.approx(0.5 * stats.chi2.sf(4.0, 1))
+    assert p_value("cancellation_gravity", 4.0, 1)[0] == pytest.approx(stats.chi2.sf(4.0, 1))
+    assert p_value("blowing_dead_time", -1.0, 1)[0] == 1.0
+
+
+def test_cli_bad_candidate_and_effects_are_usage_errors(null_campaign, tmp_path):
+    from typer.testing import CliRunner
+
+    from ftbsysid.cli import app
+
+    r = CliRunner().invoke(app, ["gap", str(null_campaign), "--candidates", "warp_drive", "--fit",
+                                 str(_fit_doc(tmp_path, null_campaign))])
+    assert r.exit_code == 2 and "warp_drive" in r.output
+    r = CliRunner().invoke(app, ["datasets", "make", str(tmp_path / "x"), "--effects", "nonsense"])
+    assert r.exit_code == 2 and "nonsense" in r.output
+
+
+def _fit_doc(tmp_path, folder):
+    import json
+
+    m = load_truth(folder).spec.model.to_dict()
+    p = tmp_path / "fit.json"
+    p.write_text(json.dumps({"parameters": {k: {"value": v} for k, v in m.items()}}))
+    return p
+
+
+def test_folds_are_stratified_by_blowing(null_campaign):
+    """Free runs blowing off, on, off, on (the bench's plan): each fold must hold one of
+    each; dealing the runs round robin in file order puts both blown runs in one fold."""
+    data = gap_data(ftbsysid.load_campaign(null_campaign))
+    assert len(data.free) == 4
+    blown = tuple(dataclasses.replace(d, cmu=np.full_like(d.cmu, 0.02)) if i % 2 else d
+                  for i, d in enumerate(data.free))
+    data = dataclasses.replace(data, free=blown)
+    level = {d.run_id: float(np.mean(d.cmu)) for d in data.free}
+    splits = folds(data, 2)
+    assert len(splits) == 2
+    for train, test in splits:
+        for ids in (train, test):
+            levels = sorted(level[r] for r in ids if r in level)
+            assert levels == pytest.approx([0.0, 0.02]), (ids, levels)
+    # every run is withheld exactly once
+    held = [r for _tr, te in splits for r in te]
+    assert sorted(held) == sorted(data.run_ids)
