@@ -2,10 +2,11 @@
 
 For every effect of the registry (and a null case with none) and every seed, a small
 campaign (4 free runs, half of them blowing, 6 step runs) is generated whose truth
-holds the effect at a magnitude drawn at random within the registry's realistic range (``EffectSpec.ranges``; at least
-``min_fraction`` of the range's largest magnitude, so that it is there to find); an
-effect that acts only where a run goes gets a plan that goes there (:data:`PLAN_REACH`),
-and the null case is run on that plan too. The diagnosis gets the base model, which lacks the effect, and every candidate of the
+holds the effect at a magnitude drawn at random within the registry's realistic range
+(``EffectSpec.ranges``; at least ``min_fraction`` of the range's largest magnitude, so
+that it is there to find); an effect that acts only where a run goes gets a plan that
+goes there (:data:`PLAN_REACH`), and the null case is run on that plan too. The
+diagnosis gets the base model, which lacks the effect, and every candidate of the
 registry; it is not told what was injected. Campaigns with two effects at once check
 that both are ranked.
 

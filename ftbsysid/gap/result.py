@@ -168,8 +168,8 @@ class GapResult:
         fse = {k: c.get("floor_rms_se") for k, c in self.channels.items() if c.get("floor_rms_se") is not None}
         if fse:
             # a gap of a few per cent is only as real as the floor under it
-            blocks.append(("noise floor (rms) known to +-: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in fse.items()),
-                           []))
+            known = ", ".join(f"{k} {100 * v:.1f} %" for k, v in fse.items())
+            blocks.append((f"noise floor (rms) known to +-: {known}", []))
         if self.shrink:
             blocks.append(("held-out rms/noise before -> after: " + ", ".join(
                 f"{k} {b:.2f} -> {self.shrink['rms_after'].get(k, float('nan')):.2f}"
