@@ -1,4 +1,5 @@
-"""The noise floor the gap diagnosis measures every residual against (``gap.data``)."""
+"""The runs of a diagnosis and the noise floor it measures every residual against
+(``gap.data``); the campaign spec's effects section that makes the gap tests' campaigns."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ftbsysid.gap.data import floor_errors, floor_pools, pooled_sigma, variance_inflation
+from ftbsysid.datasets import BadSpec, CampaignSpec
+from ftbsysid.gap.data import floor_errors, floor_pools, inflation, pooled_sigma, variance_inflation
 
 
 def _records(rng, sigmas, n=400):
@@ -132,6 +134,7 @@ def test_a_short_record_has_an_unknown_floor_error():
     assert err[0].pool != err[1].pool
 
 
+@pytest.mark.slow
 def test_floor_error_matches_the_in_motion_noise(small_plan):
     """Truth-based: the generator knows the noiseless histories, so the chi-square of the
     free runs' real in-motion noise (measured minus true, over the floor) is known. Its
@@ -172,7 +175,43 @@ def test_floor_error_matches_the_in_motion_noise(small_plan):
                     sizes.append(run.t.size)
                 sd = chi2_noise_sd(data.floor_error, [r.run_id for r in data.free], sizes, c)
                 zs.append((chi - sum(sizes)) / sd)
-    zs = np.array(zs).reshape(-1, 3)  # measured: means 0.13, 0.02, -0.18; sds 0.79, 1.25, 1.23
+    zs = np.array(zs).reshape(-1, 3)
     assert np.all(np.abs(zs.mean(axis=0)) < 0.9), zs  # 3 standard errors of a mean of 12
     assert np.all((0.5 < zs.std(axis=0, ddof=1)) & (zs.std(axis=0, ddof=1) < 1.7)), zs
     assert abs(zs.mean()) < 0.6 and 0.6 < zs.std(ddof=1) < 1.6, zs
+
+
+def test_significant_acf_is_the_sample_autocorrelation_up_to_the_white_bound():
+    """The correlation of an MA(4) record (rho_k = (5 - k) / 5 up to lag 4, 0 beyond)
+    is the direct sum ``sum x_i x_(i+k) / sum x_i^2`` at every lag it keeps, and it stops
+    at the first lag inside the white-noise bound ``2 / sqrt(n)``."""
+    from ftbsysid.gap.data import significant_acf
+
+    x = np.convolve(np.random.default_rng(7).standard_normal(4004), np.ones(5), "valid")
+    rho, window = significant_acf(x)
+    xc = x - x.mean()
+    direct = np.array([xc[:-k] @ xc[k:] for k in range(1, 60)]) / (xc @ xc)
+    assert window == 51
+    assert 4 <= rho.size <= 8 and abs(direct[rho.size]) < 2 / np.sqrt(x.size) <= np.min(np.abs(direct[:rho.size]))
+    np.testing.assert_allclose(rho, direct[:rho.size], rtol=0, atol=1e-12)
+
+
+def test_spec_effects_section_round_trips():
+    spec = CampaignSpec.from_dict({"effects": {"T_d": 0.005}})
+    assert spec.effects.T_d == 0.005 and spec.effects.active() == ("blowing_dead_time",)
+    assert spec.to_dict()["effects"]["T_d"] == 0.005
+    assert CampaignSpec().updated(spec.to_dict()).effects == spec.effects
+    with pytest.raises(BadSpec, match="T_d"):
+        CampaignSpec.from_dict({"effects": {"T_d": -1.0}})
+    with pytest.raises(BadSpec, match="bogus"):
+        CampaignSpec.from_dict({"effects": {"bogus": 1.0}})
+
+
+def test_inflation_of_white_and_coloured_noise():
+    rng = np.random.default_rng(1)
+    w = rng.standard_normal(5000)
+    assert inflation(w) < 1.2
+    ar = np.zeros(5000)
+    for i in range(1, 5000):  # AR(1), rho = 0.8: inflation (1 + rho) / (1 - rho) = 9
+        ar[i] = 0.8 * ar[i - 1] + w[i]
+    assert 5.0 < inflation(ar) < 12.0
