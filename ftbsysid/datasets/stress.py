@@ -22,6 +22,10 @@ How a stress truth is built (angles from the equilibrium, ``p = phi - phi_E``,
   grows with yaw, ``a_p(g) = a_p (1 + q tanh(g / a_g))`` (the vortex burst moves with the
   sideslip the yaw angle makes), and a saturating cross term
   ``X s tanh(p g / s^2)``.
+- **A vortex burst at combined roll and yaw**: ``B s_p(p) s_g(g)`` with
+  ``s_g = sigmoid((|g| - g_b) / w)`` and ``s_p = sigmoid((p - p_b) / w) - a sigmoid((-p - p_b) / w)``
+  (``a`` < 1: the two sides burst differently). It is zero on both axes, so neither sweep
+  sees it; an off-axis grid sees it only where its rows and columns pass the onsets.
 - **Blowing increments that vary with attitude by up to about +-30 %**, as the relay and
   slope of the default family times ``1 + b_p(p) + b_g(g) + b_x tanh(p / w_p) tanh(g / w_g)``.
   ``b_p`` and ``b_g`` saturate and differ by side; the last term is zero on both axes, so
@@ -82,6 +86,12 @@ class StressAeroTruth:
         Where and how wide the local slope change is [rad].
     C_kink, D_kink : float
         Its size in M_x and M_z [N m/rad].
+    burst_x, burst_z : float
+        Size of the vortex burst in M_x and M_z [N m].
+    burst_phi, burst_gamma, burst_width : float
+        Its onsets in |phi| and |gamma| and their width [rad].
+    burst_neg : float
+        Its relative size at negative roll (opposite sign) [-].
     M_y0 : float
         Pitching moment about P' [N m].
     relay_l, slope_l, relay_n, slope_n, cmu_inv, cmu_inv_phi, cmu_width : float
@@ -126,6 +136,12 @@ class StressAeroTruth:
     cmu_inv: float = 0.0045
     cmu_inv_phi: float = 0.010
     cmu_width: float = 0.0012
+    burst_x: float = 0.0025
+    burst_z: float = 0.012
+    burst_phi: float = 22.0 * DEG
+    burst_gamma: float = 15.0 * DEG
+    burst_width: float = 3.0 * DEG
+    burst_neg: float = 0.5
     blow_phi_pos: float = 0.15
     blow_phi_neg: float = 0.10
     blow_gamma_pos: float = 0.08
@@ -145,22 +161,36 @@ class StressAeroTruth:
             if not (2.0 * DEG <= v <= 180.0 * DEG):
                 raise ValueError(f"{name}: the table's half-width must lie in 2..180 deg, got {math.degrees(v):g} deg")
         for name in ("sat_phi_pos", "sat_phi_neg", "sat_gamma_pos", "sat_gamma_neg", "cross_scale",
-                     "kink_width", "blow_width_phi", "blow_width_gamma", "cmu_width"):
+                     "kink_width", "blow_width_phi", "blow_width_gamma", "cmu_width", "burst_width"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name}: a scale must be positive")
         if not abs(self.sat_phi_gamma) < 0.9:
             raise ValueError("sat_phi_gamma: the yaw change of the roll saturation must lie in (-0.9, 0.9)")
 
     # -- static moments -------------------------------------------------------------
+    def burst(self, dp: np.ndarray, dg: np.ndarray) -> np.ndarray:
+        """Unit shape of the vortex burst at attitude offsets ``dp``, ``dg`` [rad] (module doc)."""
+        w = self.burst_width
+
+        def sig(x: np.ndarray) -> np.ndarray:
+            return 0.5 * (1.0 + np.tanh(0.5 * x / w))
+        def s_p(x: np.ndarray) -> np.ndarray:
+            return sig(x - self.burst_phi) - self.burst_neg * sig(-x - self.burst_phi)
+        zero = np.zeros(1)
+        # exactly zero on both axes: neither sweep sees the burst
+        return ((s_p(dp) - s_p(zero)[0])
+                * (sig(np.abs(dg) - self.burst_gamma) - sig(zero - self.burst_gamma)[0]))
+
     def _static(self, dp: np.ndarray, dg: np.ndarray, lin_p: float, lin_g: float, cross: float,
-                kink: float) -> np.ndarray:
+                kink: float, burst: float) -> np.ndarray:
         q = 1.0 + self.sat_phi_gamma * np.tanh(dg / self.sat_gamma_pos)
         s = self.cross_scale
         k0 = self.kink_width * math.tanh((self.phi_E - self.kink_phi) / self.kink_width)
         return (lin_p * saturate(dp, self.sat_phi_pos * q, self.sat_phi_neg * q)
                 + lin_g * saturate(dg, self.sat_gamma_pos, self.sat_gamma_neg)
                 + cross * s * np.tanh(dp * dg / s**2)
-                + kink * (self.kink_width * np.tanh((dp + self.phi_E - self.kink_phi) / self.kink_width) - k0))
+                + kink * (self.kink_width * np.tanh((dp + self.phi_E - self.kink_phi) / self.kink_width) - k0)
+                + burst * self.burst(dp, dg))
 
     def blowing_scale(self, phi: Any, gamma: Any) -> np.ndarray:
         """Relative size of the blowing increments at an attitude [-] (1 at the equilibrium)."""
@@ -197,8 +227,8 @@ class StressAeroTruth:
             np.asarray(phi, float), np.asarray(gamma, float), np.asarray(cmu, float))
         dp = phi - self.phi_E
         dg = gamma - self.gamma_E
-        M_x = self._static(dp, dg, self.C_phi, self.C_gamma, self.C_cross, self.C_kink)
-        M_zs = self._static(dp, dg, self.D_phi, self.D_gamma, self.D_cross, self.D_kink)
+        M_x = self._static(dp, dg, self.C_phi, self.C_gamma, self.C_cross, self.C_kink, self.burst_x)
+        M_zs = self._static(dp, dg, self.D_phi, self.D_gamma, self.D_cross, self.D_kink, self.burst_z)
         relay = self._relay(phi, cmu)
         scale = self.blowing_scale(phi, gamma)
         M_x = M_x + scale * (self.relay_l * relay + self.slope_l * cmu)
@@ -242,6 +272,9 @@ STRESS_RANGES: Mapping[str, tuple[float, float]] = {
     "C_cross": (-0.02, 0.02), "D_cross": (-0.08, 0.08), "cross_scale_deg": (15.0, 30.0),
     "kink_phi_deg": (-18.0, -12.0), "kink_width_deg": (3.0, 6.0),
     "C_kink": (0.0, 0.003), "D_kink": (0.0, 0.018),
+    "burst_x_abs": (0.0015, 0.004), "burst_z_abs": (0.008, 0.02),
+    "burst_phi_deg": (18.0, 26.0), "burst_gamma_deg": (12.0, 18.0), "burst_width_deg": (2.0, 4.0),
+    "burst_neg": (0.3, 0.8),
     "blow_phi_pos": (0.05, 0.2), "blow_phi_neg": (0.05, 0.2),
     "blow_gamma_pos": (0.04, 0.15), "blow_gamma_neg": (0.04, 0.15),
     "blow_width_phi_deg": (15.0, 30.0), "blow_width_gamma_deg": (10.0, 20.0),
@@ -268,9 +301,9 @@ def draw_stress_truth(rng: np.random.Generator, base: StressAeroTruth | None = N
     for key, (lo, hi) in STRESS_RANGES.items():
         v = float(rng.uniform(lo, hi))
         drawn[key[:-4] if key.endswith("_deg") else key] = v * DEG if key.endswith("_deg") else v
-    if rng.uniform() < 0.5:
-        drawn["blow_cross_abs"] = -drawn["blow_cross_abs"]
-    drawn["blow_cross"] = drawn.pop("blow_cross_abs")
+    for key in ("blow_cross", "burst_x", "burst_z"):  # signs drawn too
+        v = drawn.pop(f"{key}_abs")
+        drawn[key] = v if rng.uniform() < 0.5 else -v
     # negative roll saturates earlier (the forebody's imperfection, paper Section IV.B)
     drawn["sat_phi_neg"] = drawn["sat_phi_pos"] * drawn.pop("sat_phi_ratio")
     # one side of gamma saturates earlier than the other; which one is drawn too
