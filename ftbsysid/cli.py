@@ -37,7 +37,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from ftbsysid.fits.free import FreeFitError
     from ftbsysid.fits.static import StaticFitError
     from ftbsysid.fits.step import StepFitError
-    from ftbsysid._util import OutputIsInput
+    from ftbsysid.util import OutputIsInput
     from ftbsysid.gap.bench import BenchError
     from ftbsysid.ingest import BadRunFile
 
@@ -88,7 +88,7 @@ def _one_line(s: str) -> str:
 
 
 def _write_json(path: Path, doc: Any) -> None:
-    from ftbsysid._util import atomic_write_text
+    from ftbsysid.util import atomic_write_text
 
     atomic_write_text(path, json.dumps(doc, indent=2, ensure_ascii=False, allow_nan=False) + "\n")
 
@@ -105,7 +105,7 @@ def inspect(
 
         doc = inspect_path(path)
         if as_json:
-            from ftbsysid._util import safe_json_text
+            from ftbsysid.util import safe_json_text
 
             typer.echo(safe_json_text(json.dumps(doc, indent=2, ensure_ascii=False)))
         else:
@@ -130,7 +130,7 @@ def _campaign(path: Optional[Path]):
 
 def _guard(outputs: List[Optional[Path]], camp: Any = None, files: Any = ()) -> None:
     """Refuse an output that is one of the inputs (a run file, --static, --blowing) or a folder."""
-    from ftbsysid._util import check_outputs
+    from ftbsysid.util import check_outputs
 
     ins = [Path(p) for p in files if p is not None]
     if camp is not None:
@@ -173,7 +173,7 @@ def _finish(result: Any, json_out: Optional[Path], quiet: bool, report_out: Opti
 
 def _one_line_block(text: str) -> str:
     """Text from files or results made terminal-safe (control characters escaped)."""
-    from ftbsysid._util import safe_text
+    from ftbsysid.util import safe_text
 
     return safe_text(text)
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from ftbsysid._util import (
+from ftbsysid.util import (
     OutputIsInput,
     atomic_path,
     atomic_write_bytes,

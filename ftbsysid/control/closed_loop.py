@@ -16,7 +16,7 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.linalg import expm
 
-from ftbsysid._util import jsonable
+from ftbsysid.util import jsonable
 from ftbsysid.model.closed_loop import (
     DEG,
     TAU_F,

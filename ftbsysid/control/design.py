@@ -15,7 +15,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ftbsysid._util import jsonable
+from ftbsysid.util import jsonable
 from ftbsysid.model.linearise import LIN_STATE_NAMES
 
 from .closed_loop import (

@@ -20,7 +20,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ftbsysid._util import jsonable
+from ftbsysid.util import jsonable
 from ftbsysid.model.closed_loop import PAPER_K, WEIGHT_NAMES, BadWeights, LQRWeights, lqr_gain
 from ftbsysid.model.linearise import LIN_STATE_NAMES
 

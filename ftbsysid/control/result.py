@@ -12,7 +12,7 @@ import json
 import math
 from typing import Any
 
-from ftbsysid._util import jsonable
+from ftbsysid.util import jsonable
 
 
 def fmt(x: Any, nd: int = 4) -> str:

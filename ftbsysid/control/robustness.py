@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ftbsysid._util import jsonable
+from ftbsysid.util import jsonable
 from ftbsysid.model import LinearBlowing, ModelParams, linear_matrices
 
 from .closed_loop import ClosedLoopPredictor, sampled_loop

@@ -27,7 +27,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ftbsysid._util import read_json_object
+from ftbsysid.util import read_json_object
 from ftbsysid.datasets.aero import AeroTruth
 from ftbsysid.datasets.presets import PLAN_PRESETS
 from ftbsysid.datasets.stress import StressAeroTruth, draw_stress_truth

@@ -9,7 +9,7 @@ from typing import Any, Mapping
 import h5py
 import numpy as np
 
-from ftbsysid._util import atomic_path
+from ftbsysid.util import atomic_path
 
 
 @dataclass

@@ -119,7 +119,7 @@ class CalibrationResult:
                 for n in self.names]
 
     def to_dict(self) -> dict[str, Any]:
-        from ftbsysid._util import jsonable
+        from ftbsysid.util import jsonable
 
         return jsonable({
             "tables": self.tables,

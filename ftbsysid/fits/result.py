@@ -40,7 +40,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from ftbsysid._util import jsonable, json_float as _f
+from ftbsysid.util import jsonable, json_float as _f
 from ftbsysid.model.params import PAPER_TABLE1, PAPER_TABLE2, UNITS
 
 SCHEMA = "ftbsysid.fit/1"
@@ -474,7 +474,7 @@ def correlation_warnings(names: Sequence[str], corr: np.ndarray, threshold: floa
 
 def write_json(path: str | Path, result: FitResult | Mapping[str, Any]) -> Path:
     """Write a result document atomically."""
-    from ftbsysid._util import atomic_write_text
+    from ftbsysid.util import atomic_write_text
 
     doc = result.to_dict() if isinstance(result, FitResult) else jsonable(result)
     return atomic_write_text(path, json.dumps(doc, indent=2, ensure_ascii=False, allow_nan=False) + "\n")

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from ftbsysid._util import jsonable, read_json_object
+from ftbsysid.util import jsonable, read_json_object
 
 __all__ = ["BenchCase", "BenchError", "BenchResult", "case_key", "code_digest", "read_bench"]
 

@@ -121,7 +121,7 @@ class GapProblem:
                     out[m, a:b] = _sensed(eff, p.t_cat[a:b], out[m, a:b])
         if shifts is not None and self.n_s and np.any(shifts):
             for m in range(out.shape[0]):
-                out[m] = p._shift(out[m], shifts)
+                out[m] = p.shift_outputs(out[m], shifts)
         return out
 
     def free_residual(self, th, eff, ic, shifts=None) -> np.ndarray:
@@ -245,7 +245,7 @@ class GapProblem:
             if self.n_s:
                 # the shift moves the output by s dy/dt (a fraction of a sample: linear)
                 y0 = self.free_outputs(th, eff, ic)[0]
-                dy = p._time_derivative(y0)
+                dy = p.time_derivative(y0)
                 for r in range(self.nf):
                     a, b = p.offsets[r], p.offsets[r + 1]
                     Jr = np.zeros((self.prob.y.shape[0], p.no))

@@ -7,7 +7,7 @@ import json
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-from ftbsysid._util import jsonable
+from ftbsysid.util import jsonable
 from ftbsysid.fits.result import Estimate, FitInfo
 from ftbsysid.gap.candidates import CandidateScore
 from ftbsysid.gap.refit import EFFECT_UNITS

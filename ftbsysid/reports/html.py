@@ -220,7 +220,7 @@ def render_gap_report(gap: Any, campaign: Any, *, title: str = "gap diagnosis", 
 
 def write_html(path: str | Path, text: str) -> Path:
     """Write a rendered report atomically."""
-    from ftbsysid._util import atomic_write_text
+    from ftbsysid.util import atomic_write_text
 
     return atomic_write_text(path, text)
 

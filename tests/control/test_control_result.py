@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from ftbsysid._util import jsonable
+from ftbsysid.util import jsonable
 from ftbsysid.control.closed_loop import ClosedLoopPredictor, ClosedLoopSettings, RunComparison
 from ftbsysid.control.design import design_controller
 from ftbsysid.control.lqr import LQR, gain_result

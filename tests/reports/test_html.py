@@ -17,7 +17,7 @@ import pytest
 from typer.testing import CliRunner
 
 import ftbsysid
-from ftbsysid.cli import _progress, app
+from ftbsysid.cli import app
 from ftbsysid.fits.free import FreeFit
 from ftbsysid.fits.pipeline import Identification
 from ftbsysid.fits.static import build_static_database
@@ -155,8 +155,11 @@ def test_cli_fit_free_report(fitted, tmp_path):
 
 
 def test_progress_only_on_a_terminal_and_not_quiet(monkeypatch):
+    """A bar only when stderr is a terminal; ``show=False`` (what --quiet passes) never."""
+    from ftbsysid.progress import Progress
+
     monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)
-    assert not _progress(False, "x").enabled
+    assert not Progress("x").enabled
     monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
-    assert _progress(False, "x").enabled
-    assert not _progress(True, "x").enabled
+    assert Progress("x").enabled
+    assert not Progress("x", show=False).enabled

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from ftbsysid._util import jsonable
+from ftbsysid.util import jsonable
 from ftbsysid.model import linearise
 from ftbsysid.model.closed_loop import (
     PAPER_K,

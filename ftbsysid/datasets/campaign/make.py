@@ -19,7 +19,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ftbsysid._util import atomic_write_bytes, atomic_write_text
+from ftbsysid.util import atomic_write_bytes, atomic_write_text
 from ftbsysid.datasets.spec import CampaignSpec
 from ftbsysid.datasets.writer import write_run
 from ftbsysid.model import StaticTables, linearise

@@ -437,8 +437,3 @@ class OutputErrorProblem:
         """``arr`` (rows over all runs' samples) cut into one block per run."""
         return [arr[self.offsets[r]: self.offsets[r + 1]] for r in range(self.n_runs)]
 
-    # the private spellings ftbsysid.gap and tests/model still call, until they use the public ones
-    _shift = shift_outputs
-    _time_derivative = time_derivative
-    _mode_step = mode_step
-

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ftbsysid._util import atomic_path
+from ftbsysid.util import atomic_path
 from ftbsysid.fits.gp import GP, Hyper
 from ftbsysid.fits.result import jsonable
 from ftbsysid.fits.static.common import CHANNELS, StaticFitError

@@ -61,10 +61,6 @@ class StepFitResult(ResultView):
     options: Mapping[str, Any] = field(default_factory=dict)
     _values: Mapping[str, Mapping[str, float]] = field(default_factory=dict, repr=False)
 
-    def to_fit_result(self) -> FitResult:
-        """Deprecated: the document is ``result``."""
-        return self.result
-
     def report(self) -> str:
         """Text report: one table with the joint fit and every run, the spread, warnings."""
         r = self.result

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ftbsysid._util import jsonable
+from ftbsysid.util import jsonable
 
 from .. import segment as seg
 from ..clocks import ClockAlignment

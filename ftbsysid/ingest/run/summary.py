@@ -6,7 +6,7 @@ import math
 import os
 from typing import Any
 
-from ftbsysid._util import jsonable, safe_text
+from ftbsysid.util import jsonable, safe_text
 
 from ..errors import BadRunFile
 from .loading import load, load_campaign
