@@ -50,7 +50,7 @@ INVERSE_FIELDS = frozenset({"blowing_wn"})
 VISIBILITY_RTOL = 0.03
 
 
-class VisibilityUnreachable(ValueError):
+class VisibilityUnreachable(BadSpec):
     """No magnitude within the search range gives the asked visibility."""
 
 
@@ -255,3 +255,37 @@ def magnitude_for_visibility(spec: CampaignSpec, seed: int, name: str, target: f
         if abs(v.value - target) < abs(best[1].value - target):
             best = (math.exp(mid), v)
     return _scaled(name, best[0], spec.effects), best[1]
+
+
+def with_effects(spec: CampaignSpec, seed: int, effects: str | None,
+                 visibility: float | None) -> tuple[CampaignSpec, dict[str, Any]]:
+    """The spec with the ``--effects`` text applied, at a visibility if one is asked.
+
+    Parameters
+    ----------
+    spec : CampaignSpec
+    seed : int
+        The campaign's seed (the visibility is measured on its runs).
+    effects : str or None
+        ``NAME[=VALUE],...`` (:func:`ftbsysid.datasets.effects_text.parse_effects`).
+    visibility : float or None
+        With it, ``effects`` must name exactly one registry effect, without a value; its
+        magnitude is found by :func:`magnitude_for_visibility`.
+
+    Returns
+    -------
+    spec, extra : CampaignSpec, dict
+        ``extra`` is ``{"visibility": ...}`` for the truth file, or empty.
+    """
+    from ftbsysid.datasets.effects_text import parse_effects
+
+    if visibility is None:
+        return (spec.updated({"effects": parse_effects(effects)}, source="--effects") if effects else spec), {}
+    names = [x.strip() for x in (effects or "").split(",") if x.strip()]
+    if len(names) != 1 or names[0] not in EFFECTS:
+        raise BadSpec(f"--visibility: --effects must name exactly one effect of the registry without a value "
+                      f"({', '.join(EFFECTS)}), got {effects!r}")
+    eff, vis = magnitude_for_visibility(spec, seed, names[0], visibility)
+    fields = {f: getattr(eff, f) for f in EFFECTS[names[0]].magnitude_fields}
+    return spec.updated({"effects": fields}, source="--visibility"), {
+        "visibility": {"effect": names[0], "asked": float(visibility), "magnitude": fields, **vis.to_dict()}}

@@ -15,7 +15,7 @@ import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -77,6 +77,7 @@ def make_campaign(
     overwrite: bool = False,
     truth_series: bool = True,
     progress: Callable[[int, int, str], None] | None = None,
+    truth_extra: Mapping[str, Any] | None = None,
 ) -> CampaignInfo:
     """Simulate a test day and write it as ``ftb-daq`` v1 files.
 
@@ -94,6 +95,9 @@ def make_campaign(
         Also write ``truth/<run_id>.npz`` with the true histories on the acquisition samples.
     progress : callable, optional
         Called as ``progress(i, n, run_id)`` after each run.
+    truth_extra : mapping, optional
+        JSON-safe facts about how the truth was chosen (e.g. an effect's visibility),
+        written to ``truth.json`` under ``extra``.
 
     Returns
     -------
@@ -135,6 +139,8 @@ def make_campaign(
         "derived": _derived_truth(spec, tables),
         "runs": runs_truth,
     }
+    if truth_extra:
+        truth["extra"] = dict(truth_extra)
     truth_path = atomic_write_text(out / "truth.json", json.dumps(truth, indent=1))
     return CampaignInfo(out, tuple(files), {r["run_id"]: r["kind"] for r in runs_truth}, truth_path)
 
