@@ -37,7 +37,7 @@ def _run(th, tables, t_cat, c_cat, off, x0s, kmax=1):
     sout = np.empty((n, cols.size, 0))
     stops = np.empty(len(off) - 1, np.int64)
     simulate_sens_raw(th, tables.packed(), t_cat, c_cat, off, x0s, np.zeros(0, np.int64), cols, out, sout,
-                      stops, kmax=kmax)
+                      stops, kmax=kmax, initial_conditions=False)
     return out, sout, stops
 
 
