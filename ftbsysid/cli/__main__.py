@@ -1,0 +1,5 @@
+"""``python -m ftbsysid.cli``: the console script."""
+
+from ftbsysid.cli import main
+
+main()
