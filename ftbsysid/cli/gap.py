@@ -77,8 +77,17 @@ def gap_bench(
     seeds: int = typer.Option(3, "--seeds", help="Campaigns (seeds K..K+N-1) per effect and for the null case."),
     first_seed: int = typer.Option(0, "--first-seed", metavar="K", help="The first seed (a long bench split by seed: "
                                    "--seeds 2 --first-seed 1 makes seeds 1 and 2 of a --seeds 3 bench)."),
-    base: str = typer.Option("truth", "--base", help="Base model given to the diagnosis: truth (the generator's, "
-                             "without the effect) or identify (the toolkit's own identification)."),
+    base: str = typer.Option("identify", "--base", help="Base model given to the diagnosis: identify (the toolkit's "
+                             "own identification of each campaign) or truth (the generator's, without the effect)."),
+    family: str | None = typer.Option(None, "--family", help="Family of the campaigns' static truths: default or "
+                                      "stress (shapes drawn from each campaign's seed)."),
+    plan_preset: str | None = typer.Option(None, "--plan-preset", metavar="NAME", help="The campaigns' run plan: a "
+                                           "preset (default, tunnel-day, free-only) instead of the bench's short "
+                                           "plan; the effect-specific additions apply on top."),
+    visibility: str | None = typer.Option(None, "--visibility", metavar="LO:HI", help="Size each single-effect "
+                                          "campaign's effect to a visibility (signature rms over the noise) drawn "
+                                          "log-uniform in [LO, HI] from its seed, instead of a magnitude within "
+                                          "the registry's range."),
     pairs: bool = typer.Option(False, "--pairs", help="Also the two-effect campaigns (both effects must be ranked)."),
     pair: list[str] | None = typer.Option(None, "--pair", metavar="A+B", help="A two-effect campaign (repeatable; implies --pairs)."),
     pair_seeds: int | None = typer.Option(None, "--pair-seeds", help="Seeds of the two-effect campaigns (default --seeds)."),
@@ -95,43 +104,61 @@ def gap_bench(
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
     """Blind bench of the gap diagnosis: inject effects at random realistic magnitudes, diagnose, score."""
+    options = dict(effects=effects, seeds=seeds, first_seed=first_seed, base=base, family=family,
+                   plan_preset=plan_preset, visibility=visibility, pairs=pairs, pair=pair, pair_seeds=pair_seeds,
+                   null=null, second_round=second_round, workers=workers, scheduler=scheduler, json_out=json_out,
+                   out=out, resume=resume, quiet=quiet)
+    raise typer.Exit(_run(lambda: _gap_bench(**options)))
 
-    def go() -> int:
-        from ftbsysid.gap.bench import BenchError, BenchResult, prepare_out, read_bench, run_bench
-        from ftbsysid.parallel import Executor
 
-        _guard([json_out], files=list(resume or []))
-        earlier: list[BenchResult] = [read_bench(p) for p in resume or []]
-        if seeds < 1:
-            raise BenchError(f"--seeds must be >= 1, got {seeds}")
-        names = [e.strip() for e in effects.split(",") if e.strip()] if effects else None
-        pair_list: Any = pairs
-        if pair:
-            pair_list = [tuple(x.strip() for x in p.split("+")) for p in pair]
-        if out is not None:
-            prepare_out(out)
-        with Executor(workers, scheduler, progress=False if quiet else None, label="gap bench") as ex:
-            if not _connected(ex, workers, scheduler):
-                return EXIT_BAD_INPUT
-            shown = [0]
+def bench_options(effects: str | None, seeds: int, pairs: bool, pair: list[str] | None,
+                  visibility: str | None) -> dict[str, Any]:
+    """The ``run_bench`` arguments that ``gap-bench`` parses from its option text."""
+    from ftbsysid.gap.bench import BenchError, parse_visibility
 
-            def progress(part: Any) -> None:
-                # each finished chunk: its campaigns' lines, and the JSON so far
-                if not quiet:
-                    for c in part.cases[shown[0]:]:
-                        typer.echo("\n".join(part.case_lines(c)))
-                shown[0] = len(part.cases)
-                if json_out is not None:
-                    _write_json(json_out, part.to_dict())
+    if seeds < 1:
+        raise BenchError(f"--seeds must be >= 1, got {seeds}")
+    names = [e.strip() for e in effects.split(",") if e.strip()] if effects else None
+    pair_list: Any = pairs
+    if pair:
+        pair_list = [tuple(x.strip() for x in p.split("+")) for p in pair]
+    return {"effects": names, "pairs": pair_list,
+            "visibility": parse_visibility(visibility) if visibility is not None else None}
 
-            res = run_bench(names, seeds, base=base, pairs=pair_list, null=null, out=out, executor=ex,
-                            pair_seeds=pair_seeds, chunk=2 * max(1, workers), progress=progress,
-                            second_round=second_round, resume=earlier, first_seed=first_seed)
-        if not quiet:
-            typer.echo(res.report())
-        if json_out is not None:
-            _write_json(json_out, res.to_dict())
-        return EXIT_OK if res.summary()["passed"] else EXIT_FAILED
 
-    raise typer.Exit(_run(go))
+def _gap_bench(*, effects: str | None, seeds: int, first_seed: int, base: str, family: str | None,
+               plan_preset: str | None, visibility: str | None, pairs: bool, pair: list[str] | None,
+               pair_seeds: int | None, null: bool, second_round: bool, workers: int, scheduler: str | None,
+               json_out: Path | None, out: Path | None, resume: list[Path] | None, quiet: bool) -> int:
+    """The work of ``gap-bench``: run the bench, print its lines as campaigns finish, save the JSON."""
+    from ftbsysid.gap.bench import BenchResult, prepare_out, read_bench, run_bench
+    from ftbsysid.parallel import Executor
 
+    _guard([json_out], files=list(resume or []))
+    earlier: list[BenchResult] = [read_bench(p) for p in resume or []]
+    parsed = bench_options(effects, seeds, pairs, pair, visibility)
+    if out is not None:
+        prepare_out(out)
+    with Executor(workers, scheduler, progress=False if quiet else None, label="gap bench") as ex:
+        if not _connected(ex, workers, scheduler):
+            return EXIT_BAD_INPUT
+        shown = [0]
+
+        def progress(part: Any) -> None:
+            # each finished chunk: its campaigns' lines, and the JSON so far
+            if not quiet:
+                for c in part.cases[shown[0]:]:
+                    typer.echo("\n".join(part.case_lines(c)))
+            shown[0] = len(part.cases)
+            if json_out is not None:
+                _write_json(json_out, part.to_dict())
+
+        res = run_bench(parsed["effects"], seeds, base=base, pairs=parsed["pairs"], null=null, out=out,
+                        executor=ex, pair_seeds=pair_seeds, chunk=2 * max(1, workers), progress=progress,
+                        second_round=second_round, resume=earlier, first_seed=first_seed, family=family,
+                        plan_preset=plan_preset, visibility=parsed["visibility"])
+    if not quiet:
+        typer.echo(res.report())
+    if json_out is not None:
+        _write_json(json_out, res.to_dict())
+    return EXIT_OK if res.summary()["passed"] else EXIT_FAILED

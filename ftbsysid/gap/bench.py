@@ -10,15 +10,25 @@ diagnosis gets the base model, which lacks the effect, and every candidate of th
 registry; it is not told what was injected. Campaigns with two effects at once check
 that both are ranked.
 
+``base="identify"`` (the default) runs the toolkit's identification on the campaign
+first (static tables from the campaign's own sweeps), as a user's diagnosis does;
 ``base="truth"`` gives the diagnosis the generator's own parameters and tables without
 the effect (it isolates the diagnosis from the identification's errors; the diagnosis
-refits the dynamic parameters anyway); ``base="identify"`` runs the toolkit's
-identification on the campaign first (static tables from the campaign's own sweeps).
+refits the dynamic parameters anyway).
+
+The campaigns are drawn from a :class:`~ftbsysid.datasets.CampaignSpec` of a family of
+static truths (``family``: ``"stress"`` draws its shapes from each campaign's seed) and a
+plan (the bench plan, or a named preset, ``plan_preset``); the effect-specific plan
+changes (:data:`PLAN_REACH`) apply on top. With ``visibility=(lo, hi)`` each
+single-effect campaign draws a visibility log-uniform in ``[lo, hi]`` and sizes its
+effect so that its signature on that campaign is that many times the noise
+(:func:`ftbsysid.datasets.visibility.magnitude_for_visibility`), instead of drawing the
+magnitude from the registry's range; the pair campaigns draw their magnitudes as before.
 
 Every campaign is an independent task (:func:`run_case`), run by an executor (an
 :class:`ftbsysid.parallel.Executor`); randomness only through
-``numpy.random.default_rng``: campaign ``seed`` draws the sensors, the magnitudes are
-drawn from ``default_rng([seed, crc32(case)])``.
+``numpy.random.default_rng``: campaign ``seed`` draws the sensors, the magnitudes (or the
+visibilities) are drawn from ``default_rng([seed, crc32(case)])``.
 
 Scores (:class:`BenchResult`):
 
@@ -55,7 +65,7 @@ from ftbsysid.model.effects import EFFECTS
 
 __all__ = ["DEFAULT_PAIRS", "EXPECTED", "KEEP_FINDINGS", "MARKER", "NOT_INJECTED", "PLAN_REACH", "BenchCase",
            "BenchError", "BenchResult", "CaseTask", "bench_plan", "bench_tasks", "code_digest", "draw_magnitudes",
-           "prepare_out", "read_bench", "run_bench", "run_case"]
+           "draw_visibility", "parse_visibility", "prepare_out", "read_bench", "run_bench", "run_case"]
 
 _FREE = frozenset({"phi", "gamma", "M_gamma_free", "gamma_dd"})
 _STEP = frozenset({"M_phi", "M_gamma"})
@@ -191,6 +201,31 @@ def draw_magnitudes(names: Sequence[str], rng: np.random.Generator, min_fraction
     return out
 
 
+def draw_visibility(lo: float, hi: float, rng: np.random.Generator) -> float:
+    """A visibility log-uniform in ``[lo, hi]`` [-] (``lo`` itself when ``lo == hi``)."""
+    if lo == hi:
+        return float(lo)
+    return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+
+
+def parse_visibility(text: str) -> tuple[float, float]:
+    """``"LO:HI"`` (or ``"V"``, meaning ``V:V``) as ``(lo, hi)``, 0 < lo <= hi [-].
+
+    Raises
+    ------
+    BenchError
+        Not one or two positive finite numbers in increasing order.
+    """
+    parts = text.split(":")
+    try:
+        lo, hi = (float(parts[0]), float(parts[-1])) if len(parts) <= 2 else (math.nan, math.nan)
+    except ValueError:
+        lo = hi = math.nan
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= hi):
+        raise BenchError(f"--visibility: expected LO:HI with 0 < LO <= HI (or one number), got {text!r}")
+    return lo, hi
+
+
 @dataclass(frozen=True)
 class CaseTask:
     """One bench campaign to make and diagnose (picklable)."""
@@ -203,12 +238,21 @@ class CaseTask:
     plan: Mapping[str, Any]
     second_round: bool = True
     plan_tag: str = ""
-    aero: Mapping[str, float] = field(default_factory=dict)  # AeroTruth fields changed (PLAN_REACH)
+    aero: Mapping[str, Any] = field(default_factory=dict)  # family and AeroTruth fields changed (PLAN_REACH)
+    visibility: float | None = None  # size the one injected effect to it (values then found in run_case)
 
     @property
     def key(self) -> tuple:
         """The campaign this task makes (:func:`case_key`)."""
-        return case_key(self.injected, self.plan_tag, self.seed, self.values)
+        return case_key(self.injected, self.plan_tag, self.seed, self.values, self.visibility)
+
+    def spec(self, values: Mapping[str, float] | None = None) -> Any:
+        """The campaign's :class:`~ftbsysid.datasets.CampaignSpec` with the effects ``values``
+        (default: the task's own)."""
+        from ftbsysid.datasets import CampaignSpec
+
+        effects = dict(self.values if values is None else values)
+        return CampaignSpec.from_dict({"plan": dict(self.plan), "aero": dict(self.aero), "effects": effects})
 
 
 def _localised(injected: Sequence[str], top: Any) -> bool:
@@ -223,26 +267,56 @@ def _localised(injected: Sequence[str], top: Any) -> bool:
     return False
 
 
-def run_case(task: CaseTask) -> BenchCase:
-    """Make the campaign of ``task`` and diagnose it blind (a pure function of ``task``)."""
+def sized_values(task: CaseTask) -> tuple[dict[str, float], str | None]:
+    """The injected magnitudes of ``task`` and the channel of their visibility: the drawn
+    ``values``, or with ``task.visibility`` the one effect's magnitude whose signature on
+    the campaign is that visibility (and the channel where it is largest).
+
+    Raises
+    ------
+    ftbsysid.datasets.visibility.VisibilityUnreachable
+        No magnitude up to 100 times the typical one is that visible.
+    """
+    if task.visibility is None or len(task.injected) != 1:
+        return dict(task.values), None
+    from ftbsysid.datasets.visibility import magnitude_for_visibility
+
+    (name,) = task.injected
+    eff, vis = magnitude_for_visibility(task.spec(), task.seed, name, task.visibility)
+    return {f: float(getattr(eff, f)) for f in EFFECTS[name].magnitude_fields}, vis.channel
+
+
+def _diagnosed(task: CaseTask, values: Mapping[str, float]) -> Any:
+    """Make the campaign of ``task`` with the effects ``values`` and diagnose it blind."""
     import ftbsysid
-    from ftbsysid.datasets import CampaignSpec, load_truth, make_campaign
+    from ftbsysid.datasets import load_truth, make_campaign
     from ftbsysid.gap.diagnose import GapDiagnosis
 
     folder = Path(task.folder)
-    spec = CampaignSpec.from_dict({"plan": dict(task.plan), "aero": dict(task.aero), "effects": dict(task.values)})
+    make_campaign(folder, seed=task.seed, spec=task.spec(values), overwrite=True, truth_series=False)
+    camp = ftbsysid.load_campaign(folder)
+    if task.base == "truth":
+        tr = load_truth(folder)
+        return GapDiagnosis(second_round=task.second_round).fit(camp, base=tr.spec.model, tables=tr.tables())
+    return GapDiagnosis(second_round=task.second_round).fit(camp)
+
+
+def run_case(task: CaseTask) -> BenchCase:
+    """Make the campaign of ``task`` and diagnose it blind (a pure function of ``task``)."""
     t0 = time.perf_counter()
+    values, channel = dict(task.values), None
     try:
-        make_campaign(folder, seed=task.seed, spec=spec, overwrite=True, truth_series=False)
-        camp = ftbsysid.load_campaign(folder)
-        if task.base == "truth":
-            tr = load_truth(folder)
-            res = GapDiagnosis(second_round=task.second_round).fit(camp, base=tr.spec.model, tables=tr.tables())
-        else:
-            res = GapDiagnosis(second_round=task.second_round).fit(camp)
+        values, channel = sized_values(task)
+        res = _diagnosed(task, values)
     except (ValueError, RuntimeError, FloatingPointError, np.linalg.LinAlgError) as e:
-        return BenchCase(task.injected, dict(task.values), task.seed, "error", seconds=time.perf_counter() - t0,
-                         error=f"{type(e).__name__}: {e}", plan=task.plan_tag)
+        return BenchCase(task.injected, values, task.seed, "error", seconds=time.perf_counter() - t0,
+                         error=f"{type(e).__name__}: {e}", plan=task.plan_tag, visibility=task.visibility,
+                         visibility_channel=channel)
+    return _case(task, res, values, channel, time.perf_counter() - t0)
+
+
+def _case(task: CaseTask, res: Any, values: Mapping[str, float], channel: str | None, seconds: float) -> BenchCase:
+    """The bench's record of the diagnosis ``res`` of ``task``'s campaign."""
     by_name = {c.name: c for c in res.candidates}
     sig = [f for f in res.findings if f.significant]
     top = sig[0] if sig else None
@@ -254,7 +328,7 @@ def run_case(task: CaseTask) -> BenchCase:
     ranks = {e: (by_name[e].rank if e in by_name else None) for e in task.injected}
     first = by_name.get(task.injected[0]) if task.injected else None
     return BenchCase(
-        injected=task.injected, values=dict(task.values), seed=task.seed, diagnosed=str(res.verdict["effect"]),
+        injected=task.injected, values=dict(values), seed=task.seed, diagnosed=str(res.verdict["effect"]),
         also=res.verdict.get("also"),
         ties=tuple(res.verdict.get("ties", ())), ranks=ranks,
         explains={e: bool(by_name[e].qualifies) for e in task.injected if e in by_name},
@@ -266,17 +340,31 @@ def run_case(task: CaseTask) -> BenchCase:
         rms_before=dict(first.rms_before) if first else dict(res.shrink.get("rms_before", {})),
         rms_after=dict(first.rms_after) if first else dict(res.shrink.get("rms_after", {})),
         fitted={e: dict(by_name[e].parameters) for e in task.injected if e in by_name},
-        seconds=time.perf_counter() - t0, plan=task.plan_tag, code=code_digest(),
+        seconds=seconds, plan=task.plan_tag, code=code_digest(),
         findings=tuple({"channel": f.channel, "key": f.key, "ratio": f.ratio, "share": f.share, "n": f.n}
                        for f in sig[:KEEP_FINDINGS]),
+        visibility=task.visibility, visibility_channel=channel,
     )
 
 
-def bench_tasks(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str = "truth",
+@dataclass(frozen=True)
+class _Draw:
+    """How a bench's campaigns are drawn: the spec's family and plan, the magnitudes."""
+
+    plan: Mapping[str, Any]
+    family: str | None
+    min_fraction: float
+    visibility: tuple[float, float] | None
+    second_round: bool
+
+
+def bench_tasks(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str = "identify",
                 pairs: bool | Sequence[tuple[str, str]] = False, null: bool = True, out: str | Path | None = None,
                 min_fraction: float = 0.3, pair_seeds: int | None = None,
-                second_round: bool = True, first_seed: int = 0) -> list[CaseTask]:
+                second_round: bool = True, first_seed: int = 0, family: str | None = None,
+                plan_preset: str | None = None, visibility: tuple[float, float] | None = None) -> list[CaseTask]:
     """The campaigns of a bench (see :func:`run_bench` for the parameters)."""
+    draw = _Draw(_base_plan(plan_preset), _family(family), min_fraction, _visibility(visibility), second_round)
     if base not in ("truth", "identify"):
         raise BenchError(f"--base must be truth or identify, got {base!r}")
     if int(seeds) < 1:
@@ -298,7 +386,6 @@ def bench_tasks(effects: Sequence[str] | None = None, seeds: int = 3, *, base: s
         if bad or len(p) != 2 or p[0] == p[1]:
             raise BenchError(f"--pairs: {'+'.join(p)} is not two different known effects")
     root = prepare_out(out) if out is not None else Path(tempfile.mkdtemp(prefix="gapbench"))
-    plan = bench_plan()
     tasks = []
     cases = ([((), "")] if null else []) + [((n,), _reach_tag((n,))) for n in names]
     if null:
@@ -308,11 +395,42 @@ def bench_tasks(effects: Sequence[str] | None = None, seeds: int = 3, *, base: s
     s0 = int(first_seed)
     for seed in range(s0, s0 + int(seeds)):
         for inj, tag in cases:
-            tasks.append(_task(inj, seed, root, base, plan, min_fraction, second_round, tag))
+            tasks.append(_task(inj, seed, root, base, draw, tag))
     for p in pair_list:
         for seed in range(s0, s0 + int(pair_seeds if pair_seeds is not None else seeds)):
-            tasks.append(_task(tuple(p), seed, root, base, plan, min_fraction, second_round, _reach_tag(p)))
+            tasks.append(_task(tuple(p), seed, root, base, draw, _reach_tag(p)))
     return tasks
+
+
+def _base_plan(plan_preset: str | None) -> dict[str, Any]:
+    """The plan of the bench's campaigns before :data:`PLAN_REACH`: :func:`bench_plan`, or
+    the named preset (filled in by the spec, under any fields given beside it)."""
+    if plan_preset is None:
+        return bench_plan()
+    from ftbsysid.datasets.presets import PLAN_PRESETS
+
+    if plan_preset not in PLAN_PRESETS:
+        raise BenchError(f"--plan-preset: unknown preset {plan_preset!r} (expected one of {', '.join(PLAN_PRESETS)})")
+    return {"preset": plan_preset}
+
+
+def _family(family: str | None) -> str | None:
+    """A known family of static truths, or None (the spec's default)."""
+    from ftbsysid.datasets.spec import AERO_FAMILIES
+
+    if family is not None and family not in AERO_FAMILIES:
+        raise BenchError(f"--family: unknown family {family!r} (expected one of {', '.join(AERO_FAMILIES)})")
+    return family
+
+
+def _visibility(visibility: tuple[float, float] | None) -> tuple[float, float] | None:
+    """``(lo, hi)`` checked (0 < lo <= hi, finite), or None."""
+    if visibility is None:
+        return None
+    lo, hi = (float(v) for v in visibility)
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= hi):
+        raise BenchError(f"--visibility: expected 0 < LO <= HI, got {lo:g}:{hi:g}")
+    return lo, hi
 
 
 def _reach_tag(inj: Sequence[str]) -> str:
@@ -328,23 +446,29 @@ def _names(effects: Sequence[str] | None) -> list[str]:
     return [n for n in effects if n != "none"]
 
 
-def _task(inj: tuple[str, ...], seed: int, root: Path, base: str, plan: Mapping[str, Any],
-          min_fraction: float, second_round: bool = True, tag: str = "") -> CaseTask:
+def _task(inj: tuple[str, ...], seed: int, root: Path, base: str, draw: _Draw, tag: str = "") -> CaseTask:
     label = "+".join(inj) if inj else "none"
     rng = np.random.default_rng([seed, zlib.crc32(label.encode())])
-    values = draw_magnitudes(inj, rng, min_fraction)
+    vis = None
+    if draw.visibility is not None and len(inj) == 1:
+        vis, values = draw_visibility(*draw.visibility, rng), {}
+    else:
+        values = draw_magnitudes(inj, rng, draw.min_fraction)
     extra = next((x for t, x in PLAN_REACH.values() if t == tag), {}) if tag else {}
-    plan = {**dict(plan), **extra.get("plan", {})}
+    plan = {**dict(draw.plan), **extra.get("plan", {})}
+    aero = {**({"family": draw.family} if draw.family is not None else {}), **extra.get("aero", {})}
     folder = f"{label}@{tag}_{seed}" if tag else f"{label}_{seed}"
-    return CaseTask(inj, values, seed, str(root / folder), base, plan, second_round, tag, dict(extra.get("aero", {})))
+    return CaseTask(inj, values, seed, str(root / folder), base, plan, draw.second_round, tag, aero, vis)
 
 
-def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str = "truth",
+def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str = "identify",
               pairs: bool | Sequence[tuple[str, str]] = False, null: bool = True, out: str | Path | None = None,
               executor: Any = None, min_fraction: float = 0.3, pair_seeds: int | None = None,
               keep: bool | None = None, chunk: int | None = None,
               progress: Callable[[BenchResult], None] | None = None, second_round: bool = True,
-              resume: BenchResult | Sequence[BenchResult] | None = None, first_seed: int = 0) -> BenchResult:
+              resume: BenchResult | Sequence[BenchResult] | None = None, first_seed: int = 0,
+              family: str | None = None, plan_preset: str | None = None,
+              visibility: tuple[float, float] | None = None) -> BenchResult:
     """Run the blind bench.
 
     Parameters
@@ -354,7 +478,7 @@ def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str
         ``["none"]``: only the null case).
     seeds : int
         Campaigns per effect (seeds ``first_seed`` .. ``first_seed + seeds - 1``).
-    base : {"truth", "identify"}
+    base : {"identify", "truth"}
         The base model given to the diagnosis (see module doc).
     pairs : bool or sequence of (str, str)
         Two-effect campaigns: True for :data:`DEFAULT_PAIRS` (those within ``effects``
@@ -365,7 +489,7 @@ def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str
         Folder for the campaigns (one sub-folder each, ``<case>_<seed>``); default a
         temporary folder, removed afterwards.
     executor : Executor, optional
-        Runs the campaigns (an :class:`ftbsysid.parallel.Executor` or any object with an
+        Runs the campaigns (an :class:`ftbsysid.parallel.Executor`, or any object with an
         ordered ``map(fn, items)``; default: serially).
     min_fraction : float
         Smallest drawn |magnitude| over the range's largest [-].
@@ -377,33 +501,31 @@ def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str
         Campaigns handed to the executor at a time (default: all); ``progress`` is called
         with the partial result after each chunk (so a long bench can save it).
     second_round : bool
-        The diagnosis's second round (``GapSettings.second_round``): it only adds
-        ``also``, never changes the first verdict, its rank or the shrink figures.
+        The diagnosis's second round (``GapSettings.second_round``): it only adds ``also``.
     first_seed : int
-        The first seed. A campaign depends only on its case and seed, so a long bench can
-        be split by seed (``seeds=2, first_seed=1`` makes seeds 1 and 2 of ``seeds=3``).
+        The first seed: a campaign depends only on its case and seed, so a long bench can
+        be split by seed.
+    family, plan_preset, visibility : str, str, (float, float), optional
+        The campaigns' ``aero.family``, plan preset (instead of :func:`bench_plan`) and
+        the range ``(lo, hi)`` [-] of the visibility their effect is sized to (module doc).
     resume : BenchResult or sequence of them, optional
         Earlier benches (e.g. their ``--json`` read back): their diagnosed campaigns that
         this bench would make again (:attr:`BenchCase.key`) are taken as they are, the
-        rest are run. Each must have run with the same base, ``min_fraction`` and
-        ``second_round``; each case keeps its code digest (``BenchCase.code``).
+        rest are run (each with the same settings; each case keeps its code digest).
 
     Raises
     ------
     BenchError
-        Unknown effects, seeds < 1, unknown base, a ``resume`` of other settings.
+        Unknown effects, base, family or preset; seeds < 1; a bad visibility; a ``resume`` of other settings.
     """
-    tmp = out is None
     tasks = bench_tasks(effects, seeds, base=base, pairs=pairs, null=null, out=out, min_fraction=min_fraction,
-                        pair_seeds=pair_seeds, second_round=second_round, first_seed=first_seed)
-    names = _names(effects)
-    settings = _bench_settings(tasks, names, seeds, first_seed, base, min_fraction, second_round)
-    skipped = {k: v for k, v in NOT_INJECTED.items() if k not in names}
-    earlier = [resume] if isinstance(resume, BenchResult) else list(resume or ())
-    prior = {k: c for r in earlier for k, c in _resumable(r, settings).items()}
+                        pair_seeds=pair_seeds, second_round=second_round, first_seed=first_seed, family=family,
+                        plan_preset=plan_preset, visibility=visibility)
+    settings = {**_bench_settings(tasks, _names(effects), seeds, first_seed, base, min_fraction, second_round),
+                **_spec_settings(family, plan_preset, visibility)}
+    skipped = {k: v for k, v in NOT_INJECTED.items() if k not in settings["effects"]}
+    cases, todo = _resumed(tasks, resume, settings)
     order = {t.key: i for i, t in enumerate(tasks)}
-    cases: list[BenchCase] = [prior[t.key] for t in tasks if t.key in prior]
-    todo = [t for t in tasks if t.key not in prior]
 
     def result() -> BenchResult:
         return BenchResult(tuple(sorted(cases, key=lambda c: order[c.key])), settings, skipped)
@@ -416,7 +538,7 @@ def run_bench(effects: Sequence[str] | None = None, seeds: int = 3, *, base: str
             if progress is not None:
                 progress(result())
     finally:
-        if tmp and not keep and tasks:
+        if out is None and not keep and tasks:
             shutil.rmtree(Path(tasks[0].folder).parent, ignore_errors=True)
     return result()
 
@@ -429,6 +551,22 @@ def _bench_settings(tasks: Sequence[CaseTask], names: Sequence[str], seeds: int,
             "pairs": [list(t.injected) for t in tasks if len(t.injected) > 1], "plan": bench_plan(),
             "plan_reach": {n: {"tag": t, **extra} for n, (t, extra) in PLAN_REACH.items()},
             "code": code_digest()}
+
+
+def _spec_settings(family: str | None, plan_preset: str | None,
+                   visibility: tuple[float, float] | None) -> dict[str, Any]:
+    """The ``settings`` of the bench's spec and visibility (a preset replaces ``plan``)."""
+    vis = list(_visibility(visibility)) if visibility is not None else None
+    out: dict[str, Any] = {"family": family, "plan_preset": plan_preset, "visibility": vis}
+    return {**out, "plan": {"preset": plan_preset}} if plan_preset is not None else out
+
+
+def _resumed(tasks: Sequence[CaseTask], resume: BenchResult | Sequence[BenchResult] | None,
+             settings: Mapping[str, Any]) -> tuple[list[BenchCase], list[CaseTask]]:
+    """The campaigns of ``tasks`` taken from the benches ``resume``, and those to run."""
+    earlier = [resume] if isinstance(resume, BenchResult) else list(resume or ())
+    prior = {k: c for r in earlier for k, c in _resumable(r, settings).items()}
+    return [prior[t.key] for t in tasks if t.key in prior], [t for t in tasks if t.key not in prior]
 
 
 def _in_chunks(todo: Sequence[CaseTask], chunk: int | None, executor: Any):
@@ -445,8 +583,10 @@ def _in_chunks(todo: Sequence[CaseTask], chunk: int | None, executor: Any):
 def _resumable(resume: BenchResult, settings: Mapping[str, Any]) -> dict[tuple, BenchCase]:
     """The diagnosed campaigns of an earlier bench, by :attr:`BenchCase.key` (its settings
     must agree with ``settings`` where they change a campaign's diagnosis)."""
-    for k in ("base", "min_fraction", "second_round"):
-        if k in resume.settings and resume.settings[k] != settings[k]:
-            raise BenchError(f"--resume: that bench ran with {k} = {resume.settings[k]!r}, this one with "
+    # an older bench without family, plan_preset or visibility ran with none of them
+    old = {"family": None, "plan_preset": None, "visibility": None, **resume.settings}
+    for k in ("base", "min_fraction", "second_round", "family", "plan_preset", "visibility"):
+        if k in old and old[k] != settings[k]:
+            raise BenchError(f"--resume: that bench ran with {k} = {old[k]!r}, this one with "
                              f"{settings[k]!r}; give the same settings or start a new bench")
     return {c.key: c for c in resume.cases if c.error is None and c.diagnosed != "error"}

@@ -30,7 +30,8 @@ class BenchCase:
     injected : tuple of str
         Effects in the truth (empty: the null case).
     values : dict
-        Their drawn magnitudes (``Effects`` field -> value) [the fields' units].
+        Their magnitudes (``Effects`` field -> value) [the fields' units]: drawn within the
+        registry's range, or sized to ``visibility``.
     seed : int
     diagnosed : str
         Verdict (an effect name, ``"none"`` or ``"unexplained"``).
@@ -73,6 +74,12 @@ class BenchCase:
         The first significant findings, leading first (``channel``, ``key``, ``ratio``,
         ``share``, ``n``; at most :data:`KEEP_FINDINGS`): enough to judge another way of
         choosing the leading one without diagnosing again (empty if not recorded).
+    visibility : float or None
+        The visibility the injected effect was sized to (its rms signature over the noise,
+        :func:`ftbsysid.datasets.visibility.magnitude_for_visibility`) [-]; None: its
+        magnitude was drawn from the registry's range.
+    visibility_channel : str or None
+        The channel where that signature is largest.
     """
 
     injected: tuple[str, ...]
@@ -98,6 +105,8 @@ class BenchCase:
     plan: str = ""
     code: str = ""
     findings: tuple[Mapping[str, Any], ...] = ()
+    visibility: float | None = None
+    visibility_channel: str | None = None
 
     @property
     def label(self) -> str:
@@ -114,18 +123,23 @@ class BenchCase:
             "shrink_in_region": dict(self.shrink_in_region), "rms_before": dict(self.rms_before),
             "rms_after": dict(self.rms_after), "fitted": dict(self.fitted), "seconds": self.seconds,
             "error": self.error, "plan": self.plan, "code": self.code,
-            "findings": [dict(f) for f in self.findings],
+            "findings": [dict(f) for f in self.findings], "visibility": self.visibility,
+            "visibility_channel": self.visibility_channel,
         })
 
     @property
     def key(self) -> tuple:
         """What makes a campaign (:func:`case_key`)."""
-        return case_key(self.injected, self.plan, self.seed, self.values)
+        return case_key(self.injected, self.plan, self.seed, self.values, self.visibility)
 
 
-def case_key(injected: Sequence[str], plan_tag: str, seed: int, values: Mapping[str, float]) -> tuple:
-    """What makes a campaign: injected effects, plan tag, seed and drawn magnitudes (a
-    resumed bench matches its campaigns by it)."""
+def case_key(injected: Sequence[str], plan_tag: str, seed: int, values: Mapping[str, float],
+             visibility: float | None = None) -> tuple:
+    """What makes a campaign: injected effects, plan tag, seed and drawn magnitudes, or the
+    drawn visibility when the magnitude is sized to one (then it is found on the campaign
+    itself, after the key is known); a resumed bench matches its campaigns by it."""
+    if visibility is not None:
+        return (tuple(injected), plan_tag, int(seed), (("visibility", float(visibility)),))
     return (tuple(injected), plan_tag, int(seed), tuple(sorted(values.items())))
 
 
@@ -158,7 +172,7 @@ class BenchResult:
     ----------
     cases : tuple of BenchCase
     settings : dict
-        effects, seeds, base, pairs, min_fraction, plan.
+        effects, seeds, base, pairs, min_fraction, plan, family, plan_preset, visibility.
     not_injected : dict
         Effects left out of the bench -> why.
     """
@@ -241,6 +255,8 @@ class BenchResult:
     def case_lines(self, c: BenchCase) -> list[str]:
         """The two lines of one campaign in :meth:`report`."""
         vals = ", ".join(f"{k}={v:.3g}" for k, v in c.values.items()) or "-"
+        if c.visibility is not None:
+            vals += f"; visibility {c.visibility:.3g}" + (f" in {c.visibility_channel}" if c.visibility_channel else "")
         rk = ", ".join(f"{e}:{c.ranks.get(e) if c.ranks.get(e) is not None else 'untestable'}" for e in c.injected)
         gc = ", ".join(_pct(c.gap_closed.get(e)) + "/" + _pct(c.shrink_in_region.get(e)) for e in c.injected)
         top = f"{c.top_channel} {c.top_region}" if c.top_channel else "no significant finding"
@@ -254,7 +270,11 @@ class BenchResult:
         """The bench table: confusion matrix, per-case lines, rates, shrink, pairs."""
         s0, ns = self.settings.get("first_seed", 0), self.settings.get("seeds")
         span = f" ({s0}..{s0 + ns - 1})" if s0 and isinstance(ns, int) else ""
-        lines = [(f"gap bench: base = {self.settings.get('base')}, seeds = {ns}{span}, "
+        spec = "".join(f", {k.replace('_', ' ')} = {v}" for k, v in
+                       ((k, self.settings.get(k)) for k in ("family", "plan_preset")) if v is not None)
+        vis = self.settings.get("visibility")
+        spec += f", visibility {vis[0]:g}..{vis[1]:g}" if vis else ""
+        lines = [(f"gap bench: base = {self.settings.get('base')}{spec}, seeds = {ns}{span}, "
                   f"{len(self.cases)} campaigns")]
         conf = self.confusion()
         # every case label (an effect on an extended plan is its own row: "tubing_stiffness_roll@roll45"),

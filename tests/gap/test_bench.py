@@ -249,3 +249,134 @@ def test_an_effect_that_acts_only_at_large_roll_gets_a_run_that_goes_there(tmp_p
     assert "40 deg" in testability("tubing_stiffness_roll", near, tables)
     with pytest.raises(BadSpec, match="free_release_deg"):
         CampaignSpec.from_dict({"plan": {"free_release_deg": [[45.0, 0.0, 1.0]]}})
+
+
+def test_gap_bench_passes_its_spec_and_visibility_options_to_the_bench(tmp_path, monkeypatch):
+    """``--family``, ``--plan-preset`` and ``--visibility LO:HI`` reach ``run_bench`` parsed;
+    ``--base`` is identify unless asked; bad values are one-line errors (exit 2)."""
+    import ftbsysid.gap.bench as gb
+    from ftbsysid.cli import app
+
+    seen: list[dict] = []
+
+    def fake_run_bench(effects, seeds, **kw):
+        seen.append({"effects": effects, "seeds": seeds, **kw})
+        return BenchResult((), {"base": kw["base"], "seeds": seeds})
+
+    real = gb.run_bench
+    monkeypatch.setattr(gb, "run_bench", fake_run_bench)
+    r = CliRunner().invoke(app, ["gap-bench", "--effects", "coulomb_friction_roll", "--seeds", "1", "--visibility",
+                                 "2:3.5", "--family", "stress", "--plan-preset", "tunnel-day", "--no-null", "-q"])
+    assert r.exit_code == 0, r.output
+    (kw,) = seen
+    assert kw["effects"] == ["coulomb_friction_roll"] and kw["seeds"] == 1 and kw["null"] is False
+    assert kw["base"] == "identify" and kw["family"] == "stress" and kw["plan_preset"] == "tunnel-day"
+    assert kw["visibility"] == (2.0, 3.5)
+    r = CliRunner().invoke(app, ["gap-bench", "--effects", "none", "--seeds", "1", "--visibility", "2", "--base",
+                                 "truth", "-q"])
+    assert r.exit_code == 0 and seen[-1]["visibility"] == (2.0, 2.0) and seen[-1]["base"] == "truth"
+    assert seen[-1]["family"] is None and seen[-1]["plan_preset"] is None
+    n = len(seen)
+    for bad in ("3:2", "0:1", "a:b", "1:2:3", "nan"):
+        r = CliRunner().invoke(app, ["gap-bench", "--effects", "none", "--seeds", "1", "--visibility", bad])
+        assert r.exit_code == 2 and "--visibility" in r.output and "Traceback" not in r.output, (bad, r.output)
+    assert len(seen) == n  # refused before any bench
+    monkeypatch.setattr(gb, "run_bench", real)
+    for opt, bad in (("--family", "gaussian"), ("--plan-preset", "night-shift")):
+        r = CliRunner().invoke(app, ["gap-bench", "--effects", "none", "--seeds", "1", opt, bad])
+        assert r.exit_code == 2 and opt in r.output and bad in r.output and "Traceback" not in r.output, r.output
+
+
+def test_visibility_is_drawn_per_campaign_and_sizes_its_effect(tmp_path, monkeypatch):
+    """With ``visibility=(lo, hi)`` each single-effect task carries a visibility drawn
+    log-uniform in the range from its seed (no magnitude yet); the campaign's spec has the
+    family and the preset, with the effect's plan additions on top; ``run_case`` sizes the
+    effect with ``magnitude_for_visibility`` on that spec and seed, and the case records
+    the magnitude, the visibility and its channel under the task's key."""
+    import ftbsysid.datasets.visibility as dv
+    import ftbsysid.gap.bench as gb
+    from ftbsysid.datasets.stress import StressAeroTruth
+    from ftbsysid.datasets.visibility import Visibility
+    from ftbsysid.model.effects import Effects
+
+    names = ["coulomb_friction_roll", "tubing_stiffness_roll"]
+    kw = dict(visibility=(1.0, 8.0), family="stress", plan_preset="tunnel-day", pairs=[tuple(names)])
+    tasks = bench_tasks(names, 2, out=tmp_path / "a", **kw)
+    again = bench_tasks(names, 2, out=tmp_path / "b", **kw)
+    singles = [t for t in tasks if len(t.injected) == 1]
+    assert [t.visibility for t in tasks] == [t.visibility for t in again] and len(singles) == 4
+    assert all(1.0 <= t.visibility <= 8.0 and t.values == {} for t in singles)
+    assert len({t.visibility for t in singles}) == 4  # by case and by seed
+    assert all(t.visibility is None and (t.values or not t.injected) for t in tasks if len(t.injected) != 1)
+    assert all(t.aero.get("family") == "stress" and t.plan["preset"] == "tunnel-day" for t in tasks)
+    by = {(t.injected, t.plan_tag, t.seed): t for t in tasks}
+    far = by[(("tubing_stiffness_roll",), "roll45", 0)]
+    assert far.plan["free_release_deg"] == [[45.0, 0.0]] and "free_release_deg" not in by[((), "", 0)].plan
+    spec = far.spec()
+    assert isinstance(spec.aero, StressAeroTruth) and spec.aero_keep == ()
+    assert spec.plan.n_free == 6 and [45.0, 0.0] in [list(x) for x in spec.plan.free_release_deg]
+    assert bench_tasks(["sensor_lag"], 1, out=tmp_path / "c")[1].plan == gb.bench_plan()  # no preset: as before
+
+    asked: list[tuple] = []
+
+    def fake_magnitude(spec, seed, name, target):
+        asked.append((spec, seed, name, target))
+        return Effects(coulomb_roll=1.25e-3), Visibility({"phi": target}, "phi", target, ("free_01",))
+
+    made: list[dict] = []
+
+    def fake_diagnosed(task, values):
+        made.append(dict(values))
+        raise RuntimeError("not diagnosed in this test")
+
+    monkeypatch.setattr(dv, "magnitude_for_visibility", fake_magnitude)
+    monkeypatch.setattr(gb, "_diagnosed", fake_diagnosed)
+    task = by[(("coulomb_friction_roll",), "", 1)]
+    case = gb.run_case(task)
+    ((spec, seed, name, target),) = asked
+    assert (seed, name, target) == (1, "coulomb_friction_roll", task.visibility)
+    assert isinstance(spec.aero, StressAeroTruth) and spec.effects == Effects()  # the campaign without the effect
+    assert made == [{"coulomb_roll": 1.25e-3}] and case.values == {"coulomb_roll": 1.25e-3}
+    assert case.visibility == task.visibility and case.visibility_channel == "phi" and case.key == task.key
+    back = BenchResult.from_dict(json.loads(json.dumps(BenchResult((case,), {}).to_dict()))).cases[0]
+    assert back.visibility == task.visibility and back.visibility_channel == "phi" and back.key == task.key
+    assert "visibility" in "\n".join(BenchResult((case,), {}).case_lines(case))
+
+
+def test_an_older_bench_json_reads_back_and_resumes(tmp_path):
+    """A bench saved before the visibility and the spec options (no such case fields nor
+    settings) reads back with none of them, keys its cases by their magnitudes as before,
+    and resumes a bench of the same settings; a bench asking a visibility is refused it."""
+    (task,) = bench_tasks(["sensor_lag"], 1, null=False, out=tmp_path / "t")
+    drawn = task.values["sensor_lag"]
+    old = {"schema": "ftbsysid.gap-bench/1",
+           "settings": {"effects": ["sensor_lag"], "seeds": 1, "first_seed": 0, "base": "truth",
+                        "min_fraction": 0.3, "second_round": True, "pairs": [], "code": "0123456789ab"},
+           "not_injected": {},
+           "cases": [{"injected": ["sensor_lag"], "values": {"sensor_lag": drawn}, "seed": 0,
+                      "diagnosed": "sensor_lag", "ties": [], "ranks": {"sensor_lag": 1}, "localised": True,
+                      "gap_closed": {"sensor_lag": 0.9}, "seconds": 12.0, "error": None, "plan": "",
+                      "code": "0123456789ab"}]}
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(old))
+    res = read_bench(path)
+    (c,) = res.cases
+    assert c.visibility is None and c.visibility_channel is None
+    assert c.key == (("sensor_lag",), "", 0, (("sensor_lag", drawn),)) == task.key
+    assert "visibility" not in res.report()
+
+    ran: list[tuple] = []
+
+    def fake_map(fn, tasks):
+        tasks = list(tasks)
+        ran.extend(t.key for t in tasks)
+        return [BenchCase(t.injected, dict(t.values), t.seed, "none", plan=t.plan_tag) for t in tasks]
+
+    ex = SimpleNamespace(map=fake_map)
+    again = run_bench(["sensor_lag"], 1, base="truth", null=False, out=tmp_path / "a", executor=ex, resume=res)
+    assert ran == [] and again.cases == res.cases
+    with pytest.raises(BenchError, match="visibility"):
+        run_bench(["sensor_lag"], 1, base="truth", null=False, out=tmp_path / "b", executor=ex, resume=res,
+                  visibility=(2.0, 2.0))
+    with pytest.raises(BenchError, match="base"):
+        run_bench(["sensor_lag"], 1, null=False, out=tmp_path / "c", executor=ex, resume=res)  # identify now
