@@ -16,12 +16,24 @@ Modes (``--mode``):
     The default test day with its static runs (``n_free`` 4, no step runs) and the same
     changed truth; the static tables come from ``build_static_database`` and the
     database is passed to the fit, which then propagates the tables' uncertainty modes.
+``identified``
+    The chain a user has: the static database built from the campaign's own holds, the
+    blowing lags from its own step runs (``StepFit``, passed as ``blowing=``), and all
+    free runs fitted, the blown ones included. The plan is the default test day's (or
+    ``--plan-preset``'s); the design needs static holds and step runs.
+
+``--family`` chooses the family of static truths (``stress``: drawn from the seed) and
+``--plan-preset`` a named plan (:data:`ftbsysid.datasets.presets.PLAN_PRESETS`); without
+them each mode keeps its own plan and the default family. The dynamic truth stays
+``OFF_PAPER_MODEL``.
 
 Usage::
 
     python benchmarks/calibration_free.py --mode true-tables --realisations 30
     python benchmarks/calibration_free.py --mode estimated-tables --realisations 8 --workers 2
     python benchmarks/calibration_free.py --realisations 200 --scheduler tcp://host:8786
+    python benchmarks/calibration_free.py --mode identified --family stress --plan-preset tunnel-day \
+        --realisations 20 --workers 2
 
 BLAS / numba threads are limited to one per worker, because the workers share the cores. The
 realisations run through :class:`ftbsysid.parallel.Executor`: serially, on ``--workers``
@@ -55,19 +67,39 @@ from ftbsysid.datasets.presets import OFF_PAPER_MODEL as CHANGED_MODEL  # noqa: 
 #: The default test day (static runs included) with 4 free runs and no step runs.
 WITH_STATIC = {"n_free": 4, "step_repeats": 0, "step_cmu": []}
 
-MODES = ("true-tables", "estimated-tables")
+MODES = ("true-tables", "estimated-tables", "identified")
+FAMILIES = ("default", "stress")
+PLAN_PRESETS = ("default", "tunnel-day", "free-only")
 FIRST_SEED = 100
 
 
-def make_spec(mode: str):
+def make_spec(mode: str, family: str | None = None, plan_preset: str | None = None):
+    """The design of one mode; ``family`` and ``plan_preset`` (None: the mode's own) on top."""
     from ftbsysid.datasets import CampaignSpec
 
-    plan = FREE_ONLY if mode == "true-tables" else WITH_STATIC
-    return CampaignSpec().updated({"model": CHANGED_MODEL, "plan": plan})
+    if mode == "identified":
+        spec = CampaignSpec().updated({"model": CHANGED_MODEL})
+    else:
+        plan = FREE_ONLY if mode == "true-tables" else WITH_STATIC
+        spec = CampaignSpec().updated({"model": CHANGED_MODEL, "plan": plan})
+    return spec.chosen(family=family, plan_preset=plan_preset)
 
 
-def one_realisation(seed: int, mode: str) -> dict:
-    """Generate, load and fit one campaign; return z-scores and sigma parts per parameter."""
+def one_realisation(seed: int, mode: str, family: str | None = None, plan_preset: str | None = None,
+                    records: str | None = None) -> dict:
+    """Generate, load and fit one campaign; return z-scores and sigma parts per parameter
+    (also written to ``records/seed_<seed>.json`` when ``records`` is given)."""
+    out = _realisation(seed, mode, family, plan_preset)
+    if records:
+        import json
+
+        from ftbsysid.util import jsonable
+
+        Path(records, f"seed_{seed}.json").write_text(json.dumps(jsonable(out)))
+    return out
+
+
+def _realisation(seed: int, mode: str, family: str | None, plan_preset: str | None) -> dict:
     import ftbsysid
     from ftbsysid.datasets import load_truth, make_campaign
     from ftbsysid.fits.free import FreeFit
@@ -77,12 +109,16 @@ def one_realisation(seed: int, mode: str) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix=f"calib_free_{seed}_"))
     try:
         outdir = tmp / "campaign"
-        make_campaign(outdir, seed=seed, spec=make_spec(mode), truth_series=False)
+        make_campaign(outdir, seed=seed, spec=make_spec(mode, family, plan_preset), truth_series=False)
         truth = load_truth(outdir)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             campaign = ftbsysid.load_campaign(outdir)
         t_gen = time.perf_counter() - t0
+        m = truth.spec.model
+        blowing: object = {"tau_l": m.tau_l, "tau_n": m.tau_n}
+        lags: dict = {}
+        t_tables = time.perf_counter()
         if mode == "true-tables":
             tables = truth.tables()
         else:
@@ -91,16 +127,26 @@ def one_realisation(seed: int, mode: str) -> dict:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 tables = build_static_database(campaign)
-        m = truth.spec.model
+        if mode == "identified":
+            from ftbsysid.fits.step import StepFit
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                blowing = StepFit().fit(campaign.step)
+            sp = blowing.result.parameters
+            lags = {k: {"value": sp[k].value, "stderr": sp[k].stderr, "truth": float(getattr(m, k))}
+                    for k in ("tau_l", "tau_n") if k in sp}
+        t_tables = time.perf_counter() - t_tables
         t1 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            res = FreeFit(divergence=False).fit(campaign, tables, blowing={"tau_l": m.tau_l, "tau_n": m.tau_n})
+            res = FreeFit(divergence=False).fit(campaign, tables, blowing=blowing)
         t_fit = time.perf_counter() - t1
         r = res.result
         parts = r.extra["sigma_parts"]
         out: dict = {"seed": seed, "ok": True, "converged": bool(r.fit.converged),
-                     "t_gen": t_gen, "t_fit": t_fit, "t_total": time.perf_counter() - t0,
+                     "n_free": len(campaign.free), "lags": lags,
+                     "t_gen": t_gen, "t_tables": t_tables, "t_fit": t_fit, "t_total": time.perf_counter() - t0,
                      "n_warnings": len(r.fit.warnings), "warnings": list(r.fit.warnings),
                      "status": r.fit.status, "iterations": r.fit.iterations,
                      "rms": dict(r.fit.rms), "noise": dict(r.extra.get("noise", {})), "params": {}}
@@ -110,6 +156,7 @@ def one_realisation(seed: int, mode: str) -> dict:
             err = e.value - true
             out["params"][n] = {
                 "value": e.value, "truth": true, "stderr": e.stderr, "stderr_white": e.stderr_white,
+                "rel_sigma": e.stderr / abs(true) if e.stderr and true else math.nan,
                 "z": err / e.stderr if e.stderr else math.nan,
                 "z_white": err / e.stderr_white if e.stderr_white else math.nan,
                 "crb": parts[n]["crb"], "white": parts[n]["white"], "tables": parts[n]["tables"],
@@ -125,6 +172,37 @@ def one_realisation(seed: int, mode: str) -> dict:
 def _median_ratio(num: np.ndarray, den: np.ndarray) -> float:
     ok = den > 0
     return float(np.median(num[ok] / den[ok])) if ok.any() else math.nan
+
+
+def coverage_table(good: list[dict]) -> list[str]:
+    """Per parameter: within 1 and 2 sigma, median and worst |z| (with its seed), median sigma/|truth|."""
+    from ftbsysid.model.params import FREE_FIT_NAMES
+
+    hdr = (f"{'param':<10}{'|z|<=1 %':>10}{'|z|<=2 %':>10}{'med |z|':>9}{'worst |z|':>11}{'(seed)':>8}"
+           f"{'med sigma/|truth|':>19}")
+    lines = ["  coverage with the reported sigma (stderr), all fitted realisations:", hdr, "-" * len(hdr)]
+    for n in FREE_FIT_NAMES:
+        z = np.array([r["params"][n]["z"] for r in good], float)
+        rel = np.array([r["params"][n].get("rel_sigma", math.nan) for r in good], float)
+        seeds = np.array([r["seed"] for r in good])
+        fin = np.isfinite(z)
+        if not fin.any():
+            lines.append(f"{n:<10}  no finite z")
+            continue
+        az = np.abs(z[fin])
+        k = int(np.argmax(az))
+        lines.append(f"{n:<10}{100 * np.mean(az <= 1):>10.0f}{100 * np.mean(az <= 2):>10.0f}"
+                     f"{np.median(az):>9.2f}{az[k]:>11.2f}{int(seeds[fin][k]):>8d}"
+                     f"{np.nanmedian(rel) if np.isfinite(rel).any() else math.nan:>19.3f}")
+    lags = [r["lags"] for r in good if r.get("lags")]
+    for k in ("tau_l", "tau_n"):
+        v = [d[k] for d in lags if k in d]
+        if v:
+            zs = np.array([(d["value"] - d["truth"]) / d["stderr"] if d["stderr"] else math.nan for d in v])
+            lines.append(f"  step fit {k}: truth {v[0]['truth']:.4g} s, estimate median "
+                         f"{np.median([d['value'] for d in v]):.4g} s, |z|<=1 {np.nanmean(np.abs(zs) <= 1):.2f},"
+                         f" worst |z| {np.nanmax(np.abs(zs)):.2f}")
+    return lines
 
 
 def summarise(results: list[dict], mode: str) -> str:
@@ -172,6 +250,7 @@ def summarise(results: list[dict], mode: str) -> str:
                  f"{np.mean(z):>8.2f}{np.std(z, ddof=1):>8.2f}"
                  f"{np.mean(np.abs(zw) <= 1):>9.2f}{np.mean(np.abs(zw) <= 2):>9.2f}"
                  f"{np.mean(zw):>9.2f}{np.std(zw, ddof=1):>8.2f}")
+    lines += coverage_table(good)
     tf = np.array([r["t_fit"] for r in good])
     tt = np.array([r["t_total"] for r in good])
     lines.append(f"  per realisation: fit {np.median(tf):.1f} s median ({tf.min():.1f}-{tf.max():.1f}),"
@@ -199,10 +278,23 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--realisations", "-R", type=int, default=20)
     ap.add_argument("--mode", choices=MODES, default="true-tables")
+    ap.add_argument("--family", choices=FAMILIES, default=None, help="family of static truths (default: the default)")
+    ap.add_argument("--plan-preset", choices=PLAN_PRESETS, default=None, help="named plan (default: the mode's own)")
+    ap.add_argument("--first-seed", type=int, default=FIRST_SEED)
+    ap.add_argument("--records", default=None, metavar="DIR",
+                    help="each realisation writes its record to DIR/seed_<seed>.json as soon as it is done")
+    ap.add_argument("--summarise", default=None, metavar="DIR",
+                    help="only print the summary of the records in DIR (e.g. of a run cut short)")
     ap.add_argument("--workers", type=int, default=1, help="local worker processes (Dask LocalCluster)")
     ap.add_argument("--scheduler", default=None, help="address of a Dask scheduler, e.g. tcp://host:8786")
     args = ap.parse_args(argv)
-    seeds = list(range(FIRST_SEED, FIRST_SEED + args.realisations))
+    if args.summarise:
+        import json
+
+        records = [json.loads(f.read_text()) for f in Path(args.summarise).glob("seed_*.json")]
+        print(summarise(sorted(records, key=lambda r: r["seed"]), args.mode))
+        return 0
+    seeds = list(range(args.first_seed, args.first_seed + args.realisations))
     t0 = time.perf_counter()
     results: list[dict] = []
 
@@ -216,10 +308,16 @@ def main(argv: list[str] | None = None) -> int:
     from ftbsysid.parallel import Executor
 
     with Executor(args.workers, args.scheduler, label="realisations") as ex:
-        for r in ex.map(one_realisation, seeds, [args.mode] * len(seeds)):
+        n = len(seeds)
+        if args.records:
+            Path(args.records).mkdir(parents=True, exist_ok=True)
+        for r in ex.map(one_realisation, seeds, [args.mode] * n, [args.family] * n, [args.plan_preset] * n,
+                        [args.records] * n):
             report(r)
     results.sort(key=lambda r: r["seed"])
+    print(f"family {args.family or 'default'}, plan preset {args.plan_preset or 'mode default'}")
     print(summarise(results, args.mode))
+
     print(f"wall time {time.perf_counter() - t0:.1f} s for {len(seeds)} realisations"
           f" (seeds {seeds[0]}..{seeds[-1]}, {args.scheduler or f'{args.workers} worker(s)'})")
     for r in results:
