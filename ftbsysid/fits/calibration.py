@@ -51,6 +51,8 @@ class Realisation:
         Per fitted parameter [SI].
     error : str
         Why the realisation failed ("" when ok).
+    lags : dict
+        The blowing lags the fit was given, ``tau_l`` and ``tau_n`` [s].
     """
 
     seed: int
@@ -60,6 +62,7 @@ class Realisation:
     stderr: Mapping[str, float] = field(default_factory=dict)
     truth: Mapping[str, float] = field(default_factory=dict)
     error: str = ""
+    lags: Mapping[str, float] = field(default_factory=dict)
 
     def z(self, name: str) -> float:
         """(estimate - truth) / stderr of one parameter (NaN without a sigma)."""
@@ -78,7 +81,8 @@ class CalibrationResult:
     realisations : tuple of Realisation
         All of them, failed ones included.
     tables : str
-        ``"true"`` or ``"estimated"``: what the fits were given as static tables.
+        ``"true"``, ``"estimated"`` or ``"identified"``: what the fits were given as
+        static tables and blowing lags (see :func:`calibrate_free_fit`).
     """
 
     names: tuple[str, ...]
@@ -107,6 +111,31 @@ class CalibrationResult:
         z = self.z()
         return {n: float(np.std(z[:, j], ddof=1)) if len(z) > 1 else math.nan for j, n in enumerate(self.names)}
 
+    def z_abs_median(self) -> dict[str, float]:
+        """Median |z| per parameter (0.674 for honest Gaussian sigmas)."""
+        z = self.z()
+        return {n: float(np.median(np.abs(z[:, j]))) if len(z) else math.nan for j, n in enumerate(self.names)}
+
+    def worst(self) -> dict[str, tuple[float, int]]:
+        """Largest |z| per parameter and the seed of its realisation ((NaN, -1) without one)."""
+        z, seeds = self.z(), [r.seed for r in self.good]
+        out: dict[str, tuple[float, int]] = {}
+        for j, n in enumerate(self.names):
+            a = np.abs(z[:, j])
+            ok = np.isfinite(a)
+            k = int(np.flatnonzero(ok)[np.argmax(a[ok])]) if ok.any() else -1
+            out[n] = (float(a[k]), seeds[k]) if k >= 0 else (math.nan, -1)
+        return out
+
+    def relative_sigma(self) -> dict[str, float]:
+        """Median of stderr / |truth| per parameter [-] (how well the design informs it)."""
+        out = {}
+        for n in self.names:
+            v = [r.stderr.get(n, math.nan) / abs(r.truth[n]) for r in self.good if r.truth.get(n)]
+            v = [x for x in v if math.isfinite(x)]
+            out[n] = float(np.median(v)) if v else math.nan
+        return out
+
     def failures(self) -> list[str]:
         """One line per realisation that failed or did not converge."""
         return [f"seed {r.seed}: {r.error or 'not converged'}" for r in self.realisations
@@ -115,7 +144,10 @@ class CalibrationResult:
     def rows(self) -> list[dict[str, Any]]:
         """The table behind ``report`` and ``to_dict``: one row per parameter."""
         c1, c2, m, s = self.coverage(1), self.coverage(2), self.z_mean(), self.z_std()
-        return [{"name": n, "within_1_sigma": c1[n], "within_2_sigma": c2[n], "z_mean": m[n], "z_std": s[n]}
+        med, worst, rel = self.z_abs_median(), self.worst(), self.relative_sigma()
+        return [{"name": n, "within_1_sigma": c1[n], "within_2_sigma": c2[n], "z_mean": m[n], "z_std": s[n],
+                 "z_abs_median": med[n], "z_abs_worst": worst[n][0], "worst_seed": worst[n][1],
+                 "relative_sigma": rel[n]}
                 for n in self.names]
 
     def to_dict(self) -> dict[str, Any]:
@@ -135,12 +167,18 @@ class CalibrationResult:
         lines = [f"calibration of the free fit ({self.tables} static tables): {len(self.good)} of "
                  f"{len(self.realisations)} realisations fitted and converged",
                  f"  {'parameter':<10}{'|z|<=1':>8}{'|z|<=2':>8}{'mean z':>8}{'std z':>7}"
-                 f"   (ideal {IDEAL_COVERAGE[1]:.2f}, {IDEAL_COVERAGE[2]:.2f}, 0, 1)"]
+                 f"{'med |z|':>9}{'worst |z| (seed)':>18}{'sigma/|truth|':>15}"
+                 f"   (ideal {IDEAL_COVERAGE[1]:.2f}, {IDEAL_COVERAGE[2]:.2f}, 0, 1, 0.67)"]
         for r in self.rows():
             lines.append(f"  {r['name']:<10}{r['within_1_sigma']:>8.2f}{r['within_2_sigma']:>8.2f}"
-                         f"{r['z_mean']:>+8.2f}{r['z_std']:>7.2f}")
+                         f"{r['z_mean']:>+8.2f}{r['z_std']:>7.2f}{r['z_abs_median']:>9.2f}"
+                         f"{r['z_abs_worst']:>10.2f} ({r['worst_seed']:>5}){r['relative_sigma']:>15.3f}")
         lines += [f"  failed: {f}" for f in self.failures()]
         return "\n".join(lines)
+
+
+#: What a study gives each fit as static tables and blowing lags (see ``calibrate_free_fit``).
+TABLE_SOURCES = ("true", "estimated", "identified")
 
 
 @dataclass(frozen=True)
@@ -152,10 +190,25 @@ class _Task:
     names: tuple[str, ...]
 
 
+def _fit_inputs(tables: str, camp: Any, truth: Any) -> tuple[Any, Any]:
+    """The static tables and the blowing lags one fit is given (``calibrate_free_fit``)."""
+    m = truth.spec.model
+    if tables == "true":
+        return truth.tables(), {"tau_l": m.tau_l, "tau_n": m.tau_n}
+    from ftbsysid.fits.static import build_static_database
+
+    static = build_static_database(camp)
+    if tables == "estimated":
+        return static, {"tau_l": m.tau_l, "tau_n": m.tau_n}
+    from ftbsysid.fits.step import StepFit
+
+    return static, StepFit().fit(camp.step)
+
+
 def _one(task: _Task) -> Realisation:
     """Make, read and fit one campaign (module level: runs in worker processes)."""
     from ftbsysid.datasets import load_truth, make_campaign
-    from ftbsysid.fits.free import FreeFit
+    from ftbsysid.fits.free import FreeFit, blowing_lags
     from ftbsysid.ingest import load_campaign
 
     tmp = Path(tempfile.mkdtemp(prefix=f"ftbsysid_calib_{task.seed}_"))
@@ -166,15 +219,10 @@ def _one(task: _Task) -> Realisation:
             make_campaign(out, seed=task.seed, spec=task.spec, truth_series=False)
             truth = load_truth(out)
             camp = load_campaign(out)
-            if task.tables == "true":
-                static: Any = truth.tables()
-            else:
-                from ftbsysid.fits.static import build_static_database
-
-                static = build_static_database(camp)
-            m = truth.spec.model
+            static, blowing = _fit_inputs(task.tables, camp, truth)
             kw = {"divergence": False, **dict(task.fit_kwargs)}
-            res = FreeFit(**kw).fit(camp, static, blowing={"tau_l": m.tau_l, "tau_n": m.tau_n})
+            res = FreeFit(**kw).fit(camp, static, blowing=blowing)
+        m = truth.spec.model
         p = res.result.parameters
         names = [n for n in task.names if n in p and not p[n].fixed]
         return Realisation(
@@ -182,6 +230,7 @@ def _one(task: _Task) -> Realisation:
             value={n: float(p[n].value) for n in names},
             stderr={n: float(p[n].stderr) if p[n].stderr is not None else math.nan for n in names},
             truth={n: float(getattr(m, n)) for n in names},
+            lags={k: float(v) for k, v in blowing_lags(blowing).items()},
         )
     except Exception as exc:  # noqa: BLE001 - a failed realisation is counted and reported
         return Realisation(seed=task.seed, ok=False, error=f"{type(exc).__name__}: {exc}")
@@ -201,10 +250,14 @@ def calibrate_free_fit(spec: Any, seeds: Iterable[int], *, tables: str = "true",
         The design and the truth (change the truth away from the paper's values).
     seeds : iterable of int
         One realisation per seed.
-    tables : {"true", "estimated"}
+    tables : {"true", "estimated", "identified"}
         Give each fit the campaign's true static tables (tests the output-error fit and
         its Cramer-Rao bound alone), or the database built from its static runs (tests
-        the whole chain, table uncertainty included; the design needs static runs).
+        the table uncertainty too; the design needs static runs); both with the true
+        blowing lags. ``"identified"`` is the chain a user has: the database from the
+        static runs and the lags from the campaign's own step runs
+        (:class:`~ftbsysid.fits.step.StepFit`, passed as ``blowing=``), so the lags'
+        error is in the estimates too (the design needs static and step runs).
     fit_kwargs : mapping, optional
         Settings of :class:`~ftbsysid.fits.free.FreeFit` (default ones otherwise; the
         divergence check is off unless asked for).
@@ -220,8 +273,8 @@ def calibrate_free_fit(spec: Any, seeds: Iterable[int], *, tables: str = "true",
     """
     from ftbsysid.model.params import FREE_FIT_NAMES
 
-    if tables not in ("true", "estimated"):
-        raise ValueError("tables must be 'true' or 'estimated'")
+    if tables not in TABLE_SOURCES:
+        raise ValueError(f"tables must be one of {TABLE_SOURCES}, not {tables!r}")
     names = tuple(names or FREE_FIT_NAMES)
     tasks = [_Task(int(s), spec, tables, dict(fit_kwargs or {}), names) for s in seeds]
     results = list((executor or map)(_one, tasks))
