@@ -33,8 +33,56 @@ def _kink(x: np.ndarray, x_k: float, d_slope: float, width: float) -> np.ndarray
     return d_slope * width * _softplus((x_k - x) / width)
 
 
+class StaticTruth:
+    """What every family of static truths shares: the blowing relay in C_mu, the moment
+    about the gamma axis and the forces, from the family's own :meth:`moments`.
+
+    A family is a frozen dataclass with ``phi_E``, ``gamma_E``, the relay fields
+    (``cmu_inv``, ``cmu_inv_phi``, ``cmu_width``), the forces (``F_x``, ``F_y0``,
+    ``F_z``) and ``moments(phi, gamma, cmu) -> (M_x, M_y, M_z)``.
+    """
+
+    phi_E: float
+    cmu_inv: float
+    cmu_inv_phi: float
+    cmu_width: float
+    F_x: float
+    F_y0: float
+    F_z: float
+
+    def moments(self, phi: Any, gamma: Any, cmu: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def _relay(self, phi: np.ndarray, cmu: np.ndarray) -> np.ndarray:
+        """Unit relay characteristic in C_mu, zero at C_mu = 0.
+
+        Blowing on one side pushes the asymmetry one way once C_mu passes the inversion
+        point; below it the small jet acts like a tip imperfection and the increment
+        has the other sign (paper Section IV.B).
+        """
+        c_inv = self.cmu_inv + self.cmu_inv_phi * (phi - self.phi_E)
+        w = self.cmu_width
+        pos = np.tanh((cmu - c_inv) / w) - np.tanh((0.0 - c_inv) / w)
+        neg = np.tanh((cmu + c_inv) / w) - np.tanh((0.0 + c_inv) / w)
+        # right blowing (cmu > 0) uses the right-side inversion, left uses the mirror
+        return np.where(cmu >= 0.0, pos, neg) * 0.5
+
+    def gamma_moment(self, phi: Any, gamma: Any, cmu: Any) -> tuple[np.ndarray, np.ndarray]:
+        """(M_phi, M_gamma) [N m]: roll moment and moment about the gamma axis."""
+        M_x, M_y, M_z = self.moments(phi, gamma, cmu)
+        phi = np.broadcast_to(np.asarray(phi, float), M_x.shape)
+        return M_x, M_y * np.sin(phi) + M_z * np.cos(phi)
+
+    def forces(self, phi: Any, gamma: Any, cmu: Any) -> np.ndarray:
+        """Aerodynamic force at P' in body axes [N], shape (..., 3)."""
+        M_x, _, _ = self.moments(phi, gamma, cmu)
+        side = self.F_y0 + 8.0 * M_x  # side force grows with the asymmetry
+        return np.stack([np.full_like(M_x, self.F_x), side, np.full_like(M_x, self.F_z)], axis=-1)
+
+
+
 @dataclass(frozen=True)
-class AeroTruth:
+class AeroTruth(StaticTruth):
     """Static aerodynamic moments about P' [N m] as smooth functions of attitude and C_mu.
 
     Attributes (angles in radians, moments in N m)
@@ -113,20 +161,6 @@ class AeroTruth:
                 raise ValueError(f"{name}: the table's half-width must lie in 2..180 deg, got {math.degrees(v):g} deg")
 
     # -- static moments -------------------------------------------------------------
-    def _relay(self, phi: np.ndarray, cmu: np.ndarray) -> np.ndarray:
-        """Unit relay characteristic in C_mu, zero at C_mu = 0.
-
-        Blowing on one side pushes the asymmetry one way once C_mu passes the inversion
-        point; below it the small jet acts like a tip imperfection and the increment
-        has the other sign (paper Section IV.B).
-        """
-        c_inv = self.cmu_inv + self.cmu_inv_phi * (phi - self.phi_E)
-        w = self.cmu_width
-        pos = np.tanh((cmu - c_inv) / w) - np.tanh((0.0 - c_inv) / w)
-        neg = np.tanh((cmu + c_inv) / w) - np.tanh((0.0 + c_inv) / w)
-        # right blowing (cmu > 0) uses the right-side inversion, left uses the mirror
-        return np.where(cmu >= 0.0, pos, neg) * 0.5
-
     def moments(self, phi: Any, gamma: Any, cmu: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Static aerodynamic moments about P' in body axes.
 
@@ -162,18 +196,6 @@ class AeroTruth:
         c_e, s_e = math.cos(self.phi_E), math.sin(self.phi_E)
         M_z = M_zs - self.M_y0 * s_e / c_e
         return M_x, M_y, M_z
-
-    def gamma_moment(self, phi: Any, gamma: Any, cmu: Any) -> tuple[np.ndarray, np.ndarray]:
-        """(M_phi, M_gamma) [N m]: roll moment and moment about the gamma axis."""
-        M_x, M_y, M_z = self.moments(phi, gamma, cmu)
-        phi = np.broadcast_to(np.asarray(phi, float), M_x.shape)
-        return M_x, M_y * np.sin(phi) + M_z * np.cos(phi)
-
-    def forces(self, phi: Any, gamma: Any, cmu: Any) -> np.ndarray:
-        """Aerodynamic force at P' in body axes [N], shape (..., 3)."""
-        M_x, _, _ = self.moments(phi, gamma, cmu)
-        side = self.F_y0 + 8.0 * M_x  # side force grows with the asymmetry
-        return np.stack([np.full_like(M_x, self.F_x), side, np.full_like(M_x, self.F_z)], axis=-1)
 
     # -- (de)serialisation ----------------------------------------------------------
     def to_dict(self) -> dict[str, float]:

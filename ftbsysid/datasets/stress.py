@@ -33,9 +33,9 @@ How a stress truth is built (angles from the equilibrium, ``p = phi - phi_E``,
   the phi sweep (gamma = 0) and the gamma sweep (phi = 0), additive or multiplicative,
   recovers it off the axes.
 
-The class has the same interface as :class:`AeroTruth` (``moments``, ``gamma_moment``,
-``forces``, ``to_dict``, ``from_dict``, the equilibrium and table fields), so the
-generator runs either.
+The class shares :class:`~ftbsysid.datasets.aero.StaticTruth` with :class:`AeroTruth`
+(the relay, ``gamma_moment``, ``forces``) and has the same fields for the equilibrium and
+the tables, so the generator runs either.
 """
 
 from __future__ import annotations
@@ -45,6 +45,8 @@ from dataclasses import asdict, dataclass, fields, replace
 from typing import Any, ClassVar, Mapping
 
 import numpy as np
+
+from ftbsysid.datasets.aero import StaticTruth
 
 DEG = math.pi / 180.0
 
@@ -65,7 +67,7 @@ def _side(x: np.ndarray, pos: float, neg: float, width: float) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class StressAeroTruth:
+class StressAeroTruth(StaticTruth):
     """Saturating, asymmetric, coupled static moments about P' [N m] (module docstring).
 
     Attributes (angles in radians, moments in N m)
@@ -200,14 +202,6 @@ class StressAeroTruth:
                 + _side(dg, self.blow_gamma_pos, self.blow_gamma_neg, self.blow_width_gamma)
                 + self.blow_cross * np.tanh(dp / self.blow_width_phi) * np.tanh(dg / self.blow_width_gamma))
 
-    def _relay(self, phi: np.ndarray, cmu: np.ndarray) -> np.ndarray:
-        """Unit relay in C_mu, zero at C_mu = 0 (the default family's, Section IV.B)."""
-        c_inv = self.cmu_inv + self.cmu_inv_phi * (phi - self.phi_E)
-        w = self.cmu_width
-        pos = np.tanh((cmu - c_inv) / w) - np.tanh((0.0 - c_inv) / w)
-        neg = np.tanh((cmu + c_inv) / w) - np.tanh((0.0 + c_inv) / w)
-        return np.where(cmu >= 0.0, pos, neg) * 0.5
-
     def moments(self, phi: Any, gamma: Any, cmu: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Static aerodynamic moments about P' in body axes.
 
@@ -237,18 +231,6 @@ class StressAeroTruth:
         # as in AeroTruth: M_gamma vanishes at the equilibrium without blowing
         M_z = M_zs - self.M_y0 * math.sin(self.phi_E) / math.cos(self.phi_E)
         return M_x, M_y, M_z
-
-    def gamma_moment(self, phi: Any, gamma: Any, cmu: Any) -> tuple[np.ndarray, np.ndarray]:
-        """(M_phi, M_gamma) [N m]: roll moment and moment about the gamma axis."""
-        M_x, M_y, M_z = self.moments(phi, gamma, cmu)
-        phi = np.broadcast_to(np.asarray(phi, float), M_x.shape)
-        return M_x, M_y * np.sin(phi) + M_z * np.cos(phi)
-
-    def forces(self, phi: Any, gamma: Any, cmu: Any) -> np.ndarray:
-        """Aerodynamic force at P' in body axes [N], shape (..., 3)."""
-        M_x, _, _ = self.moments(phi, gamma, cmu)
-        side = self.F_y0 + 8.0 * M_x
-        return np.stack([np.full_like(M_x, self.F_x), side, np.full_like(M_x, self.F_z)], axis=-1)
 
     # -- (de)serialisation ----------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
