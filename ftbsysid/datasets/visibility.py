@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
+from scipy.optimize import least_squares
 
 from ftbsysid.datasets.campaign.physics import physics, truth_tables
 from ftbsysid.datasets.campaign.scripts import plan_scripts
@@ -38,7 +39,6 @@ from ftbsysid.datasets.campaign.sense import Instruments
 from ftbsysid.datasets.spec import DEG, BadSpec, CampaignSpec
 from ftbsysid.model import initial_state, simulate
 from ftbsysid.model.effects import EFFECTS, Effects, apply_sensor_effects
-from scipy.optimize import least_squares
 
 #: Measured channels of the signature, in reporting order.
 CHANNELS = ("phi", "gamma", "gamma_dd", "M_phi", "M_gamma")
@@ -179,7 +179,7 @@ class _Campaign:
         return Visibility(ratio, best, ratio[best], tuple(runs))
 
 
-def _scaled(name: str, k: float, base: Effects) -> Effects:
+def scaled_effects(name: str, k: float, base: Effects) -> Effects:
     """The campaign's effects with effect ``name`` at strength ``k`` times its typical size."""
     spec = EFFECTS[name]
     typical = dict(spec.typical)
@@ -236,13 +236,13 @@ def magnitude_for_visibility(spec: CampaignSpec, seed: int, name: str, target: f
         raise BadSpec(f"--visibility: expected a positive number, got {target:g}")
     camp = _Campaign(spec, seed)
     lo, hi = math.log(1e-4), math.log(1.0)
-    v_hi = camp.visibility(_scaled(name, 1.0, spec.effects))
+    v_hi = camp.visibility(scaled_effects(name, 1.0, spec.effects))
     while v_hi.value < target:  # widen the bracket upwards
         lo, hi = hi, hi + math.log(10.0)
         if hi > math.log(100.0) + 1e-9:
             raise VisibilityUnreachable(f"{name}: visibility {v_hi.value:.3g} at 100 x its typical "
                                         f"magnitude, below the asked {target:g}")
-        v_hi = camp.visibility(_scaled(name, math.exp(hi), spec.effects))
+        v_hi = camp.visibility(scaled_effects(name, math.exp(hi), spec.effects))
     # the runs an effect acts in do not depend on its size: simulate only those
     only = v_hi.runs
     best = (math.exp(hi), v_hi)
@@ -250,11 +250,11 @@ def magnitude_for_visibility(spec: CampaignSpec, seed: int, name: str, target: f
         if abs(best[1].value - target) <= rtol * target:
             break
         mid = 0.5 * (lo + hi)
-        v = camp.visibility(_scaled(name, math.exp(mid), spec.effects), only)
+        v = camp.visibility(scaled_effects(name, math.exp(mid), spec.effects), only)
         lo, hi = (mid, hi) if v.value < target else (lo, mid)
         if abs(v.value - target) < abs(best[1].value - target):
             best = (math.exp(mid), v)
-    return _scaled(name, best[0], spec.effects), best[1]
+    return scaled_effects(name, best[0], spec.effects), best[1]
 
 
 def with_effects(spec: CampaignSpec, seed: int, effects: str | None,

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from ftbsysid.datasets import BadSpec, CampaignSpec
-from ftbsysid.datasets.visibility import (_scaled, effect_visibility, magnitude_for_visibility,
+from ftbsysid.datasets.visibility import (scaled_effects, effect_visibility, magnitude_for_visibility,
                                           with_effects)
 
 SPEC = CampaignSpec().updated({"plan": {"preset": "free-only", "n_free": 2, "free_max_s": 1.5}})
@@ -23,10 +23,10 @@ def test_no_effect_has_no_signature():
 
 
 def test_the_signature_grows_with_the_strength_and_a_sensor_effect_stays_in_its_channel():
-    small = effect_visibility(SPEC, 3, _scaled("coulomb_friction_roll", 0.05, SPEC.effects))
-    large = effect_visibility(SPEC, 3, _scaled("coulomb_friction_roll", 0.5, SPEC.effects))
+    small = effect_visibility(SPEC, 3, scaled_effects("coulomb_friction_roll", 0.05, SPEC.effects))
+    large = effect_visibility(SPEC, 3, scaled_effects("coulomb_friction_roll", 0.5, SPEC.effects))
     assert 0.0 < small.value < large.value
-    acc = effect_visibility(SPEC, 3, _scaled("accel_scale", 1.0, SPEC.effects))
+    acc = effect_visibility(SPEC, 3, scaled_effects("accel_scale", 1.0, SPEC.effects))
     # refitting the release state spreads a little of it into the other channels
     assert acc.channel == "gamma_dd"
     assert all(acc.value > 5.0 * v for c, v in acc.by_channel.items() if c != "gamma_dd")
