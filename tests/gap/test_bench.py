@@ -45,7 +45,9 @@ def _bench(tmp_path, *args):
 
 @pytest.mark.slow
 def test_null_case_claims_no_effect(tmp_path):
-    r, doc = _bench(tmp_path, "--effects", "none")
+    """Given the truth as the base, a campaign without an effect is diagnosed `none` (what
+    the identified base leaves is the subject of the bench with --base identify)."""
+    r, doc = _bench(tmp_path, "--effects", "none", "--base", "truth")
     assert doc is not None, r.output
     (case,) = doc["cases"]
     assert case["injected"] == [] and case["error"] is None
