@@ -53,6 +53,13 @@ class StaticTruth:
     def moments(self, phi: Any, gamma: Any, cmu: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise NotImplementedError
 
+    def _check_tables(self) -> None:
+        """The truth's table half-widths must lie in 2..180 deg."""
+        for name in ("table_phi_max", "table_gamma_max"):
+            v = getattr(self, name)
+            if not (2.0 * DEG <= v <= 180.0 * DEG):
+                raise ValueError(f"{name}: the table's half-width must lie in 2..180 deg, got {math.degrees(v):g} deg")
+
     def _relay(self, phi: np.ndarray, cmu: np.ndarray) -> np.ndarray:
         """Unit relay characteristic in C_mu, zero at C_mu = 0.
 
@@ -155,10 +162,7 @@ class AeroTruth(StaticTruth):
     table_gamma_max: float = 35.0 * DEG
 
     def __post_init__(self) -> None:
-        for name in ("table_phi_max", "table_gamma_max"):
-            v = getattr(self, name)
-            if not (2.0 * DEG <= v <= 180.0 * DEG):
-                raise ValueError(f"{name}: the table's half-width must lie in 2..180 deg, got {math.degrees(v):g} deg")
+        self._check_tables()
 
     # -- static moments -------------------------------------------------------------
     def moments(self, phi: Any, gamma: Any, cmu: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

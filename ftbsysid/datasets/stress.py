@@ -158,10 +158,7 @@ class StressAeroTruth(StaticTruth):
     table_gamma_max: float = 35.0 * DEG
 
     def __post_init__(self) -> None:
-        for name in ("table_phi_max", "table_gamma_max"):
-            v = getattr(self, name)
-            if not (2.0 * DEG <= v <= 180.0 * DEG):
-                raise ValueError(f"{name}: the table's half-width must lie in 2..180 deg, got {math.degrees(v):g} deg")
+        self._check_tables()
         for name in ("sat_phi_pos", "sat_phi_neg", "sat_gamma_pos", "sat_gamma_neg", "cross_scale",
                      "kink_width", "blow_width_phi", "blow_width_gamma", "cmu_width", "burst_width"):
             if not getattr(self, name) > 0.0:
