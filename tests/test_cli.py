@@ -86,12 +86,13 @@ def test_datasets_make_refuses_to_overwrite(small_campaign):
 
 @pytest.mark.slow
 def test_fit_commands_end_to_end(small_campaign, tmp_path):
-    """static -> fit-step -> fit-free on a small campaign whose fits converge: exit 0 each,
+    """static -> fit-step -> fit-free on a small campaign whose fits converge: exit 0 each
+    (static 1: its holds do not span gamma, so no derivative, but the database is written),
     and JSON documents of the schema holding the fitted values."""
     st = tmp_path / "static.h5"
     r = runner.invoke(app, ["static", str(small_campaign), "-o", str(st), "--json", str(tmp_path / "s.json"), "-q"])
-    assert r.exit_code == 0, r.output
-    assert st.is_file() and r.output == ""
+    assert r.exit_code == 1, r.output
+    assert st.is_file() and r.output.startswith("error: static: no value for C_phi") and r.output.count("\n") == 1
     s = json.loads((tmp_path / "s.json").read_text())
     assert s["kind"] == "static" and {"C_phi", "D_gamma", "C_B", "D_B"} <= set(s["parameters"])
     r = runner.invoke(app, ["fit-step", str(small_campaign), "--json", str(tmp_path / "step.json"), "-q"])

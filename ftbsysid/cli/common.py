@@ -6,10 +6,13 @@ Heavy modules are imported inside the functions so that ``ftbsysid --help`` star
 
 from __future__ import annotations
 
+import glob
 import json
+import os
+import re
 import warnings
 from pathlib import Path
-from typing import Any, Callable, List, Optional, TypeVar
+from typing import Any, Callable, Iterable, List, Optional, TypeVar
 
 import typer
 
@@ -27,13 +30,14 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from ftbsysid.fits.free import FreeFitError
     from ftbsysid.fits.static import StaticFitError
     from ftbsysid.fits.step import StepFitError
-    from ftbsysid.util import OutputIsInput
+    from ftbsysid.util import BadInputFile, BadOutput
     from ftbsysid.gap.bench import BenchError
     from ftbsysid.ingest import BadRunFile
+    from ftbsysid.cli.inputs import BadOption
 
     return (BadRunFile, BadSpec, CampaignExists, FileNotFoundError, NotADirectoryError, PermissionError,
-            StepFitError, StaticFitError, FreeFitError, json.JSONDecodeError, OutputIsInput, BadGapInput,
-            BenchError)
+            StepFitError, StaticFitError, FreeFitError, json.JSONDecodeError, BadOutput, BadGapInput,
+            BenchError, BadInputFile, BadOption)
 
 
 def _run(fn: Callable[[], T]) -> T:
@@ -72,9 +76,14 @@ def _connected(ex: Any, workers: int, scheduler: Optional[str]) -> bool:
     return True
 
 
+#: A numpy scalar's repr (``np.float64(0.5)``, ``np.uint8(255)``): a message shows the number.
+_NP_REPR = re.compile(r"\bnp\.(?:float|int|uint|bool|complex|str|bytes)_?\d*\(([^()]*)\)")
+_NP_BOOL = re.compile(r"\bnp\.(True|False)_")
+
+
 def _one_line(s: str) -> str:
-    """Text on one line, made terminal-safe."""
-    return _one_line_block(" ".join(s.split()))
+    """Text on one line, made terminal-safe, numbers without their numpy type."""
+    return _one_line_block(_NP_BOOL.sub(r"\1", _NP_REPR.sub(r"\1", " ".join(s.split()))))
 
 
 def _write_json(path: Path, doc: Any) -> None:
@@ -96,33 +105,59 @@ def _campaign(path: Optional[Path]):
     return camp
 
 
-def _guard(outputs: List[Optional[Path]], camp: Any = None, files: Any = ()) -> None:
-    """Refuse an output that is one of the inputs (a run file, --static, --blowing) or a folder."""
+def _guard(outputs: List[Optional[Path]], dirs: Iterable[Optional[Path]] = (), files: Iterable[Any] = ()) -> None:
+    """Refuse, before any work, an output that cannot or must not be written: one of the
+    inputs (the run files of the campaign folders ``dirs``, the ``files``), an HDF5 run log
+    or another file this toolkit did not write, a folder, a path under a file, a folder
+    that cannot be written (:func:`ftbsysid.util.check_outputs`)."""
     from ftbsysid.util import check_outputs
 
     ins = [Path(p) for p in files if p is not None]
-    if camp is not None:
-        ins += [Path(r.meta.path) for r in camp.runs] + [Path(f) for f, _ in camp.bad]
+    for d in dirs:
+        if d is not None and Path(d).is_dir():
+            ins += [Path(f) for pat in ("*.h5", "*.hdf5") for f in glob.glob(os.path.join(d, pat))]
     check_outputs(outputs, ins)
 
 
 def _step_runs(paths: List[Path]):
-    """Step runs from files and/or campaign folders."""
-    from ftbsysid.ingest import load
+    """Step runs from files and/or campaign folders; a run given twice (same content or
+    same run_id) is skipped after the first, with a ``skipped:`` line."""
+    from ftbsysid.ingest import Duplicates, load
 
-    runs = []
+    runs, dup = [], Duplicates()
     for p in paths or [Path.cwd()]:
-        runs += list(_campaign(p).step) if p.is_dir() else [load(p)]
+        found = list(_campaign(p).step) if p.is_dir() else [load(p)]
+        for r in found:
+            why = dup.same_content(r.meta.path) or dup.same_run_id(r.meta.path, r.meta.run_id)
+            if why is None:
+                runs.append(r)
+            else:
+                typer.echo(f"skipped: {_one_line(why)}", err=True)
     return runs
 
 
+def _block(text: str, runs: Iterable[Any] = ()) -> str:
+    """A text report made terminal-safe: the file text it quotes (run ids, notes, file
+    names) with every unprintable character escaped, newlines and tabs included, so that
+    it cannot split a table row; the rest keeps its lines."""
+    from ftbsysid.util import safe_field
+
+    for r in runs:
+        m = r.meta
+        for s in {m.run_id, m.operator_notes, os.path.basename(m.path), m.path}:
+            if s and not s.isprintable():
+                text = text.replace(s, safe_field(s))
+    return _one_line_block(text)
+
+
 def _finish(result: Any, json_out: Optional[Path], quiet: bool, report_out: Optional[Path] = None,
-            render: Optional[Callable[[Any], str]] = None) -> int:
-    """Print the result, write its JSON and (``render(result)``) its HTML report."""
+            render: Optional[Callable[[Any], str]] = None, runs: Iterable[Any] = ()) -> int:
+    """Print the result (the file text of ``runs`` escaped), write its JSON and
+    (``render(result)``) its HTML report."""
     from ftbsysid.fits.result import write_json
 
     if not quiet:
-        typer.echo(_one_line_block(result.report()))
+        typer.echo(_block(result.report(), runs))
     if json_out is not None:
         write_json(json_out, result.to_dict())
         if not quiet:

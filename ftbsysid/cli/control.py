@@ -8,8 +8,9 @@ from typing import Optional
 import typer
 
 from ftbsysid.cli import app
-from ftbsysid.cli.common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, _campaign, _guard, _one_line,
-                                 _one_line_block, _run, _write_json)
+from ftbsysid.cli.common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, _block, _campaign, _guard, _one_line, _run,
+                                 _write_json)
+from ftbsysid.cli.inputs import check_counts, check_positive, check_text_file, load_static
 
 
 @app.command()
@@ -45,7 +46,10 @@ def control(
         from ftbsysid.control.robustness import Robustness
 
         try:
-            _guard([json_out, report_out], files=[fit, static_db])
+            check_counts(("--draws", draws, 0), ("--nonlinear-draws", nonlinear_draws, 0), ("--seed", seed, 0))
+            check_positive(("--duration", duration), ("--rate", rate), ("--cmu-max", cmu_max))
+            _guard([json_out, report_out], [runs], [fit, static_db])
+            check_text_file(fit, "fit document")
             try:
                 rel = tuple(math.radians(float(x)) for x in release.split(","))
             except ValueError:
@@ -59,9 +63,7 @@ def control(
                 raise BadWeights(f"settings: {e}") from None
             tables = None
             if static_db is not None:
-                from ftbsysid.fits.static import load_static_database
-
-                tables = load_static_database(static_db).tables
+                tables = load_static(static_db).tables
             plant = load_plant(fit, tables=tables)
             cl_runs = list(_campaign(runs).closed_loop) if runs is not None else []
             if runs is not None and not cl_runs:
@@ -76,7 +78,7 @@ def control(
             typer.echo(f"error: design failed: {_one_line(str(e))}", err=True)
             return EXIT_FAILED
         if not quiet:
-            typer.echo(_one_line_block(design.report()))
+            typer.echo(_block(design.report(), cl_runs))
         if json_out is not None:
             _write_json(json_out, design.to_dict())
             if not quiet:

@@ -9,6 +9,7 @@ import typer
 
 from ftbsysid.cli import datasets_app
 from ftbsysid.cli.common import _progress, _run
+from ftbsysid.cli.inputs import check_counts
 
 
 @datasets_app.command("make")
@@ -29,6 +30,7 @@ def datasets_make(
         from ftbsysid.datasets import CampaignSpec, make_campaign
         from ftbsysid.datasets.visibility import with_effects
 
+        check_counts(("--seed", seed, 0))
         spec = (CampaignSpec.from_file(params) if params else CampaignSpec()).chosen(family=family, plan_preset=plan_preset)
         spec, extra = with_effects(spec, seed, effects, visibility)
         with _progress(quiet, "simulating runs") as tick:

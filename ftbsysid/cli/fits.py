@@ -9,8 +9,9 @@ from typing import Any, List, Optional
 import typer
 
 from ftbsysid.cli import app
-from ftbsysid.cli.common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, _campaign, _connected, _finish, _guard,
-                                 _one_line_block, _progress, _run, _staged, _step_runs)
+from ftbsysid.cli.common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, _block, _campaign, _connected, _finish,
+                                 _guard, _progress, _run, _staged, _step_runs)
+from ftbsysid.cli.inputs import check_counts, load_static, parse_outputs, read_lags
 
 
 @app.command()
@@ -48,21 +49,38 @@ def static(
         from ftbsysid.fits.result import Provenance, write_json
         from ftbsysid.fits.static import build_static_database
 
+        _guard([out, json_out], [campaign or Path.cwd()])
         camp = _campaign(campaign)
-        _guard([out, json_out], camp)
         db = build_static_database(camp)
         res = db.to_result(Provenance.collect([r.meta.path for r in camp.static]), runs=camp.free)
         if not quiet:
-            typer.echo(_one_line_block(db.report()))
+            typer.echo(_block(db.report(), camp.runs))
         if out is not None:
             db.save_hdf5(out)
             if not quiet:
                 typer.echo(f"wrote {out}")
         if json_out is not None:
             write_json(json_out, res)
-        return EXIT_OK
+        return _derivatives_status(db)
 
     raise typer.Exit(_run(go))
+
+
+def _derivatives_status(db: Any) -> int:
+    """EXIT_FAILED, with one line naming them and why, when a derivative could be computed
+    neither by the regression nor from the GP tables (the holds do not span an axis);
+    the database and its document are written all the same."""
+    import math
+
+    d = db.derivatives
+    names = [k for k in ("C_phi", "C_gamma", "D_phi", "D_gamma")
+             if not any(math.isfinite(float(d.get(src, {}).get(k, {}).get("value", math.nan)))
+                        for src in ("regression", "gp"))]
+    if not names:
+        return EXIT_OK
+    why = next((w for w in db.warnings if "do not span" in w), "too few holds near the equilibrium")
+    typer.echo(f"error: static: no value for {', '.join(names)}: {why}", err=True)
+    return EXIT_FAILED
 
 
 @app.command("fit-step")
@@ -78,8 +96,9 @@ def fit_step(
     def go() -> int:
         from ftbsysid.fits.step import StepFit
 
+        given = paths or [Path.cwd()]
+        _guard([json_out, report_out], [p for p in given if p.is_dir()], [p for p in given if not p.is_dir()])
         runs = _step_runs(paths or [])
-        _guard([json_out, report_out], files=[r.meta.path for r in runs])
         if not runs:
             from ftbsysid.ingest import BadRunFile
 
@@ -87,7 +106,7 @@ def fit_step(
         from ftbsysid.reports.html import render_step_report
 
         res = _staged(quiet, "step fit", lambda: StepFit(delay=delay).fit(runs))
-        return _finish(res, json_out, quiet, report_out, lambda r: render_step_report(r, runs))
+        return _finish(res, json_out, quiet, report_out, lambda r: render_step_report(r, runs), runs)
 
     raise typer.Exit(_run(go))
 
@@ -100,7 +119,7 @@ def fit_free(
     refine_static: bool = typer.Option(True, "--refine-static/--no-refine-static",
                                        help="Refine the static table jointly (prior from the holds)."),
     bootstrap: int = typer.Option(0, "--bootstrap", help="Bootstrap resamples over runs (0: none)."),
-    workers: int = typer.Option(1, "--workers", min=1, help="Local worker processes for the bootstrap (Dask with the dask extra, else a process pool)."),
+    workers: int = typer.Option(1, "--workers", help="Local worker processes for the bootstrap (Dask with the dask extra, else a process pool)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", metavar="ADDRESS",
                                             help="Run the bootstrap on a Dask cluster, e.g. tcp://host:8786."),
     starts: int = typer.Option(2, "--starts", help="Starting points of the optimiser (>1 also checks for a second minimum)."),
@@ -113,18 +132,23 @@ def fit_free(
     """Output-error fit of C_pd ... D_gdd, tau_phi, tau_gamma to all free runs, with the divergence check."""
 
     def go() -> int:
-        from ftbsysid.fits.free import FreeFit
-        from ftbsysid.fits.static import build_static_database, load_static_database
+        from ftbsysid.fits.free import OUTPUT_COLUMNS, FreeFit
+        from ftbsysid.fits.static import build_static_database
         from ftbsysid.fits.step import StepFit
         from ftbsysid.parallel import Executor
         from ftbsysid.reports.html import render_free_report
 
+        check_counts(("--starts", starts, 1), ("--bootstrap", bootstrap, 0), ("--workers", workers, 1),
+                     ("--seed", seed, 0))
+        names = parse_outputs(outputs, list(OUTPUT_COLUMNS))
+        _guard([json_out, report_out], [campaign or Path.cwd()], [static_db, blowing])
+        given_lags = read_lags(blowing) if blowing is not None else None
+        given_db = load_static(static_db) if static_db is not None else None
         camp = _campaign(campaign)
-        _guard([json_out, report_out], camp, [static_db, blowing])
-        db = load_static_database(static_db) if static_db else \
+        db = given_db if given_db is not None else \
             _staged(quiet, "static database", lambda: build_static_database(camp))
-        if blowing is not None:
-            lags: Any = json.loads(blowing.read_text(encoding="utf-8"))
+        if given_lags is not None:
+            lags: Any = given_lags
         elif camp.step:
             lags = _staged(quiet, "step fit", lambda: StepFit().fit(camp.step))
         else:
@@ -133,12 +157,13 @@ def fit_free(
         with Executor(workers, scheduler, progress=False if quiet else None, label="bootstrap") as ex:
             if bootstrap and not _connected(ex, workers, scheduler):
                 return EXIT_BAD_INPUT
-            est = FreeFit(outputs=[o.strip() for o in outputs.split(",") if o.strip()], refine_static=refine_static,
+            est = FreeFit(outputs=names, refine_static=refine_static,
                           bootstrap=bootstrap, seed=seed, starts=starts, executor=ex)
             # the bootstrap shows its own bar (one live display at a time)
             res = _staged(quiet or bool(bootstrap), "free-motion fit", lambda: est.fit(camp, db, blowing=lags))
             step = lags if hasattr(lags, "run_ids") else None
-            return _finish(res, json_out, quiet, report_out, lambda r: render_free_report(r, camp, db, step=step))
+            return _finish(res, json_out, quiet, report_out, lambda r: render_free_report(r, camp, db, step=step),
+                           camp.runs)
 
     raise typer.Exit(_run(go))
 
@@ -149,14 +174,14 @@ def _pipeline(campaign_dir: Path, out_html: Path, json_out: Optional[Path], quie
     from ftbsysid.fits.result import write_json
     from ftbsysid.reports.html import write_report
 
+    _guard([out_html, json_out], [campaign_dir])
     camp = _campaign(campaign_dir)
-    _guard([out_html, json_out], camp)
     with _progress(quiet, "identifying") as tick:
         ident = identify(camp, progress=lambda what: tick(0, 0, what))
     if not quiet:
         for part in (ident.static, ident.step, ident.free):
             if part is not None:
-                typer.echo(_one_line_block(part.report()) + "\n")
+                typer.echo(_block(part.report(), camp.runs) + "\n")
     if json_out is not None:
         write_json(json_out, ident.to_dict())
     with _progress(quiet, "report") as tick:
@@ -188,7 +213,9 @@ def demo(
     def go() -> int:
         from ftbsysid.datasets import make_campaign
 
+        check_counts(("--seed", seed, 0))
         campaign = outdir / "campaign"
+        _guard([outdir / "report.html", outdir / "results.json"], [campaign])
         if not (campaign / "truth.json").exists():
             with _progress(quiet, "simulating the demo campaign") as tick:
                 make_campaign(campaign, seed=seed, progress=tick)

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any, List, Optional
 
 import typer
 
 from ftbsysid.cli import app
-from ftbsysid.cli.common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, BadGapInput, _campaign, _connected, _guard,
-                                 _one_line_block, _progress, _run, _write_json)
+from ftbsysid.cli.common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, BadGapInput, _block, _campaign, _connected,
+                                 _guard, _progress, _run, _write_json)
+from ftbsysid.cli.inputs import check_counts, read_fit_document
 
 
 @app.command()
@@ -31,16 +31,10 @@ def gap(
         from ftbsysid.gap import GapDiagnosis, GapSettings
         from ftbsysid.gap.data import GapDataError
 
+        check_counts(("--folds", folds, 2))
+        _guard([json_out, report_out, augmented], [campaign or Path.cwd()], [fit])
+        base = read_fit_document(fit, "fit document (--fit)") if fit is not None else None
         camp = _campaign(campaign)
-        _guard([json_out, report_out, augmented], camp, [fit])
-        base = None
-        if fit is not None:
-            try:
-                base = json.loads(fit.read_text(encoding="utf-8"))
-            except FileNotFoundError:
-                raise FileNotFoundError(f"{fit}: no such fit document") from None
-            if not isinstance(base, dict) or not isinstance(base.get("parameters", base), dict):
-                raise BadGapInput(f"{fit}: not a fit document (no 'parameters' object)")
         names = tuple(c.strip() for c in candidates.split(",") if c.strip()) if candidates else None
         try:
             settings = GapSettings(candidates=names, n_folds=folds)
@@ -54,7 +48,7 @@ def gap(
                 # what the campaign or the options lack; numerical errors stay errors
                 raise BadGapInput(str(e)) from None
         if not quiet:
-            typer.echo(_one_line_block(res.report()))
+            typer.echo(_block(res.report(), camp.runs))
         if json_out is not None:
             _write_json(json_out, res.to_dict())
         if augmented is not None and res.augmented is not None:
@@ -134,6 +128,7 @@ def _gap_bench(*, effects: str | None, seeds: int, first_seed: int, base: str, f
     from ftbsysid.gap.bench import BenchResult, prepare_out, read_bench, run_bench
     from ftbsysid.parallel import Executor
 
+    check_counts(("--first-seed", first_seed, 0), ("--pair-seeds", pair_seeds if pair_seeds is not None else 1, 1))
     _guard([json_out], files=list(resume or []))
     earlier: list[BenchResult] = [read_bench(p) for p in resume or []]
     parsed = bench_options(effects, seeds, pairs, pair, visibility)

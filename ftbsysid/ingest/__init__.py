@@ -16,14 +16,14 @@ hold`` (SI, radians, acquisition clock).
 from .clocks import ClockAlignment, align, align_transitions
 from .errors import BadRunFile, ClockSyncError, IngestWarning
 from .reader import read_raw
-from .run import (COLUMNS, Campaign, Run, RunMeta, format_inspect, format_inspect_doc, inspect_path,
+from .run import (COLUMNS, Campaign, Duplicates, Run, RunMeta, format_inspect, format_inspect_doc, inspect_path,
                   inspect_run, iter_chunks, load, load_campaign)
 from .segment import Event, Hold
 from .units import Tare, rig_tare
 
 __all__ = [
     "load", "load_campaign", "iter_chunks", "Run", "RunMeta", "Campaign", "Hold", "Event",
-    "ClockAlignment", "Tare", "BadRunFile", "ClockSyncError", "IngestWarning",
+    "ClockAlignment", "Duplicates", "Tare", "BadRunFile", "ClockSyncError", "IngestWarning",
     "inspect_run", "format_inspect", "inspect_path", "format_inspect_doc", "COLUMNS", "align", "align_transitions", "read_raw",
     "rig_tare",
 ]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
 import warnings
 
@@ -203,7 +204,9 @@ def test_campaign_with_bad_file(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", IngestWarning)
         c = load_campaign(tmp_path)
-    assert len(c.runs) == 4 and len(c.step) == 3 and len(c.free) == 1
-    assert [p for p, _ in c.bad] == [str(tmp_path / "junk.h5")]
-    assert "junk.h5" in c.bad[0][1]
+    # the copy of run_0004 is the same run: the first in name order is kept, as a step run
+    assert len(c.runs) == 3 and len(c.step) == 2 and len(c.free) == 1
+    assert "looks_static_but_is_step.hdf5" in [os.path.basename(r.meta.path) for r in c.step]
+    assert [p for p, _ in c.bad] == [str(tmp_path / "junk.h5"), str(tmp_path / "run_0004.h5")]
+    assert "junk.h5" in c.bad[0][1] and "same content as" in c.bad[1][1]
     assert c.tare is None and all(r.meta.tare.startswith("rig") for r in c.runs)

@@ -46,6 +46,14 @@ CONDITION_MAGNITUDE: dict[str, float] = {"U_mps": 1e4, "rho_kgm3": 1e3, "q_Pa": 
                                          "T_K": 1e4, "p_Pa": 1e9}
 #: Bound on a zero offset [V]: far beyond any ADC's range.
 VOLTS_MAGNITUDE = 1e3
+#: Largest condition number of ``/daq/balance@calibration`` accepted: a calibration mixes
+#: N/V and N m/V and is conditioned at 10 to 1000; beyond 1e6 a load is a small difference
+#: of large bridge combinations, and the float32 bridge readings (7 digits) would leave it
+#: with less than one significant digit.
+CALIBRATION_COND_MAX = 1e6
+#: A balance bridge with more than this fraction of its samples at the ADC limit is
+#: saturated: the loads would be masked (NaN) over most of the run.
+SATURATED_FRACTION = 0.5
 
 SETPOINT_FIELDS: tuple[str, ...] = (
     "t_start", "t_end", "phi_deg", "gamma_deg", "cmu_right", "cmu_left",

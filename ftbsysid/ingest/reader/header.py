@@ -11,7 +11,7 @@ import h5py
 import numpy as np
 
 from .checker import Checker, decode_str_list
-from .contract import (BALANCE_CHANNELS, CONDITION_MAGNITUDE, CONDITIONS, EVENT_LABELS,
+from .contract import (BALANCE_CHANNELS, CALIBRATION_COND_MAX, CONDITION_MAGNITUDE, CONDITIONS, EVENT_LABELS,
                        EVENTS_OPTIONAL_FOR, FORMAT, FORMAT_VERSION, KINDS, RIG_CONSTANTS,
                        RIG_MAGNITUDE, SETPOINT_FIELDS, SETPOINTS_REQUIRED_FOR, VOLTS_MAGNITUDE)
 
@@ -22,7 +22,7 @@ def read_root(c: Checker, h: h5py.File) -> dict[str, Any]:
         raise c.fail("@format", f"expected {FORMAT!r}, got {fmt!r}: not an ftb-daq run log")
     v = np.asarray(c.attr(h, "format_version", ""))
     if v.size != 1 or v.dtype.kind not in "iuf":
-        raise c.fail("@format_version", f"expected an integer, got {v!r}")
+        raise c.fail("@format_version", f"expected an integer, got {v.tolist()!r}")
     vf = float(v.reshape(-1)[0])
     if not math.isfinite(vf) or vf != int(vf):
         raise c.fail("@format_version", f"expected an integer, got {vf!r}")
@@ -102,8 +102,7 @@ def daq_calibration(c: Checker, g: h5py.Group) -> dict[str, dict[str, Any]]:
     if names is None or tuple(n.strip() for n in names) != BALANCE_CHANNELS:
         raise c.fail(f"{w}@channels", f"expected {list(BALANCE_CHANNELS)}, got {names!r}")
     cal = c.num_attr(b, "calibration", w, shape=(6, 6), big=1e9)
-    if np.linalg.matrix_rank(cal) < 6:
-        c.warn(f"{w}@calibration", "calibration matrix is singular")
+    check_calibration(c, cal, f"{w}@calibration")
     z = c.num_attr(b, "zero_volts", w, shape=(6,), big=VOLTS_MAGNITUDE)
     p = g["pot_phi"]
     dpv = c.num_attr(p, "deg_per_volt", "/daq/pot_phi", big=1e4)
@@ -112,6 +111,20 @@ def daq_calibration(c: Checker, g: h5py.Group) -> dict[str, dict[str, Any]]:
     zp = c.num_attr(p, "zero_volts", "/daq/pot_phi", big=VOLTS_MAGNITUDE)
     return dict(balance=dict(calibration=cal, zero_volts=z),
                 pot_phi=dict(deg_per_volt=dpv, zero_volts=zp))
+
+
+def check_calibration(c: Checker, cal: np.ndarray, fld: str) -> None:
+    """Refuse a balance calibration that cannot give loads: all zero, singular (rank < 6)
+    or ill-conditioned (condition number above :data:`CALIBRATION_COND_MAX`)."""
+    if not np.any(cal):
+        raise c.fail(fld, "all zero: the balance loads would all be 0")
+    rank = int(np.linalg.matrix_rank(cal))
+    if rank < 6:
+        raise c.fail(fld, f"singular (rank {rank} < 6): some loads cannot be measured")
+    cond = float(np.linalg.cond(cal))
+    if not cond <= CALIBRATION_COND_MAX:
+        raise c.fail(fld, f"ill-conditioned (condition number {cond:.3g} > "
+                     f"{CALIBRATION_COND_MAX:g}): the loads would be noise")
 
 
 def suspension_calibration(c: Checker, g: h5py.Group) -> dict[str, dict[str, Any]]:

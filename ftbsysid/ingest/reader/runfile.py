@@ -13,7 +13,7 @@ import numpy as np
 
 from ..errors import BadRunFile
 from .checker import Checker
-from .contract import STREAM_SPECS
+from .contract import BALANCE_CHANNELS, SATURATED_FRACTION, STREAM_SPECS
 from .header import (daq_calibration, read_conditions, read_events, read_rig, read_root,
                      read_setpoints, suspension_calibration)
 from .scan import StreamInfo, read_slice, scan_stream, stream_header
@@ -110,6 +110,27 @@ def open_file(path: str) -> h5py.File:
                          f"{exc}") from exc
 
 
+def check_balance(c: Checker, info: StreamInfo, cal: np.ndarray) -> None:
+    """Refuse a balance the loads cannot come from: every bridge constant (a dead balance),
+    or one bridge the calibration uses that is constant (dead) or at the ADC limit for
+    more than :data:`SATURATED_FRACTION` of the run (saturated)."""
+    labels = [f"/daq/balance[{n}]" for n in BALANCE_CHANNELS]
+    if all(lab in info.constant for lab in labels):
+        volts = ", ".join(f"{info.constant[lab]:+.4g}" for lab in labels)
+        raise c.fail("/daq/balance", f"dead balance: all six bridges constant over the run "
+                     f"({volts} V)")
+    for j, lab in enumerate(labels):
+        if not np.any(cal[:, j]):
+            continue  # the loads do not use this bridge
+        if lab in info.constant:
+            raise c.fail(lab, f"dead bridge: constant at {info.constant[lab]:+.6g} V over all "
+                         f"{info.n} samples, and the loads need it")
+        n = int(info.clip.get(lab, {}).get("n", 0))
+        if n > SATURATED_FRACTION * info.n:
+            raise c.fail(lab, f"saturated: {n} of {info.n} samples at the ADC limit "
+                         f"(more than {SATURATED_FRACTION:.0%}), and the loads need it")
+
+
 def read_header(c: Checker, h: h5py.File, path: str) -> RunHeader:
     root = read_root(c, h)
     cond = read_conditions(c, h, root["kind"])
@@ -125,6 +146,7 @@ def read_header(c: Checker, h: h5py.File, path: str) -> RunHeader:
         else:
             cal[name] = {}
         streams[name] = scan_stream(c, g, name, rate, n, spec)
+    check_balance(c, streams["daq"], cal["daq"]["balance"]["calibration"])
     for k in ("cmu_right", "cmu_left"):
         lo = streams["blowing"].minima.get(k, 0.0)
         if lo < -1e-3:  # flow-meter noise around 0 is fine, a real negative is not

@@ -94,6 +94,10 @@ class StreamInfo:
     clip : dict
         ADC channel label -> ``{"hi": value or None, "lo": value or None, "n": count}``
         for channels that pile up at an extreme (clipped at the ADC limit).
+    minima : dict
+        Channel dataset -> its smallest value.
+    constant : dict
+        ADC channel label -> its one value, for channels that never change (dead).
     """
 
     name: str
@@ -108,6 +112,7 @@ class StreamInfo:
     gap_dt: np.ndarray
     clip: dict[str, dict[str, Any]]
     minima: dict[str, float] = field(default_factory=dict)
+    constant: dict[str, float] = field(default_factory=dict)
 
 
 def stream_header(c: Checker, h: h5py.File, name: str,
@@ -173,7 +178,7 @@ class _Scan:
             i = int(np.flatnonzero(dt <= 0)[0])
             i0 = a + i - (0 if self.prev_t is None else 1)
             raise c.fail(f"{where}/t", f"time not strictly increasing at sample {i0 + 1} "
-                         f"({tt[i]!r} then {tt[i + 1]!r})")
+                         f"({float(tt[i])!r} then {float(tt[i + 1])!r})")
         if a == 0:
             self.t_first = float(t[0])
         self.t_last = float(t[-1])
@@ -207,7 +212,7 @@ class _Scan:
             raise c.fail(f"{where}/sync", f"cannot read data ({exc})") from exc
         if s.size and not np.all((s == 0) | (s == 1)):
             bad = s[(s != 0) & (s != 1)][0]
-            raise c.fail(f"{where}/sync", f"values must be 0 or 1, found {bad!r}")
+            raise c.fail(f"{where}/sync", f"values must be 0 or 1, found {bad.item()!r}")
         s = s.astype(np.int8)
         ss = s if self.prev_s is None else np.concatenate([[self.prev_s], s]).astype(np.int8)
         i = np.flatnonzero(np.diff(ss) != 0)
@@ -247,6 +252,10 @@ class _Scan:
                 clip[lab] = {"hi": hi[0] if hi else None, "lo": lo[0] if lo else None,
                              "n": (hi[1] if hi else 0) + (lo[1] if lo else 0)}
         return clip
+
+    def constant(self) -> dict[str, float]:
+        """ADC channels holding one value over the whole stream (a dead bridge or sensor)."""
+        return {lab: next(iter(e.top)) for lab, e in self.ext.items() if len(e.top) == 1}
 
 
 def scan_stream(c: Checker, g: h5py.Group, name: str, rate: float, n: int,
@@ -300,4 +309,4 @@ def scan_stream(c: Checker, g: h5py.Group, name: str, rate: float, n: int,
     return StreamInfo(name, rate, n, st.t_first, st.t_last, med,
                       np.concatenate(st.tr_t) if st.tr_t else np.zeros(0),
                       np.concatenate(st.tr_r) if st.tr_r else np.zeros(0, bool), gi_a, gd_a,
-                      st.clipped(), st.mins)
+                      st.clipped(), st.mins, st.constant())

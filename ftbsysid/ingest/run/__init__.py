@@ -31,12 +31,12 @@ Loads: see :mod:`ftbsysid.ingest.units` (tare, transfer to P', inertial correcti
 """
 
 from .build import ALPHA_MATCH, Prepared, finish, prepare
-from .loading import iter_chunks, load, load_campaign
+from .loading import Duplicates, iter_chunks, load, load_campaign
 from .records import COLUMNS, STOP_GUARD_S, Campaign, Run, RunMeta
 from .summary import format_inspect, format_inspect_doc, inspect_path, inspect_run
 
 __all__ = [
-    "ALPHA_MATCH", "COLUMNS", "STOP_GUARD_S", "Campaign", "Prepared", "Run", "RunMeta",
+    "ALPHA_MATCH", "COLUMNS", "Duplicates", "STOP_GUARD_S", "Campaign", "Prepared", "Run", "RunMeta",
     "finish", "format_inspect", "format_inspect_doc", "inspect_path", "inspect_run",
     "iter_chunks", "load", "load_campaign", "prepare",
 ]

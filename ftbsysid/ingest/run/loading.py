@@ -4,6 +4,7 @@ a folder (:func:`load_campaign`)."""
 from __future__ import annotations
 
 import glob
+import hashlib
 import math
 import os
 from typing import Iterator
@@ -64,6 +65,44 @@ def iter_chunks(path: "str | os.PathLike[str]", seconds: float = 60.0,
 
 
 
+class Duplicates:
+    """Files that repeat an earlier one, by content (sha256) or by ``run_id``: a run counted
+    twice would shrink every sigma as if it were new data, so only the first is kept."""
+
+    def __init__(self) -> None:
+        self.digests: dict[str, str] = {}
+        self.ids: dict[str, str] = {}
+        self.seen: set[str] = set()
+
+    def same_content(self, path: "str | os.PathLike[str]") -> str | None:
+        """The refusal reason when ``path`` holds the bytes of an earlier file, else None
+        (and ``path`` is remembered)."""
+        p = os.fspath(path)
+        real = os.path.realpath(p)
+        if real in self.seen:
+            return f"{p}: file: given twice (a duplicate run)"
+        self.seen.add(real)
+        h = hashlib.sha256()
+        try:
+            with open(p, "rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
+        except OSError as exc:
+            return f"{p}: file: cannot read ({exc.strerror or exc})"
+        first = self.digests.setdefault(h.hexdigest(), p)
+        if first != p:
+            return f"{p}: file: same content as {first} (a duplicate run)"
+        return None
+
+    def same_run_id(self, path: "str | os.PathLike[str]", run_id: str) -> str | None:
+        """The refusal reason when an earlier file has this ``run_id``, else None."""
+        p = os.fspath(path)
+        first = self.ids.setdefault(run_id, p)
+        if first != p:
+            return f"{p}: @run_id: {run_id!r} is also the run_id of {first} (a duplicate run)"
+        return None
+
+
 def load(path: "str | os.PathLike[str]", tare: Tare | None = None) -> Run:
     """Read one run file.
 
@@ -101,11 +140,20 @@ def load_campaign(folder: "str | os.PathLike[str]") -> Campaign:
                        glob.glob(os.path.join(folder, "*.hdf5"))))
     preps: list[Prepared] = []
     bad: list[tuple[str, str]] = []
+    dup = Duplicates()
     for f in files:
-        try:
-            preps.append(prepare(f))
-        except BadRunFile as exc:
-            bad.append((f, str(exc)))
+        why = dup.same_content(f)
+        if why is None:
+            try:
+                p = prepare(f)
+            except BadRunFile as exc:
+                why = str(exc)
+            else:
+                why = dup.same_run_id(f, p.raw.run_id)
+                if why is None:
+                    preps.append(p)
+        if why is not None:
+            bad.append((f, why))
     tares: dict[float, Tare] = {}
     by_alpha: dict[float, list[Prepared]] = {}
     for p in preps:

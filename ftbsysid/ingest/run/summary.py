@@ -6,7 +6,7 @@ import math
 import os
 from typing import Any
 
-from ftbsysid.util import jsonable, safe_text
+from ftbsysid.util import jsonable, safe_field, safe_text
 
 from ..errors import BadRunFile
 from .loading import load, load_campaign
@@ -43,8 +43,12 @@ def inspect_run(run: Run) -> dict[str, Any]:
 
 
 def format_inspect(d: dict[str, Any]) -> str:
-    """Plain-text rendering of :func:`inspect_run`'s dict."""
+    """Plain-text rendering of :func:`inspect_run`'s dict; the file's own text (run id,
+    path, start time, notes, warnings) is escaped so that it stays on its line."""
     f = lambda x, p=4: "n/a" if x is None else f"{x:.{p}f}"  # noqa: E731
+    d = {**d, **{k: safe_field(d[k]) for k in ("run_id", "path", "started_utc", "operator_notes", "tare")
+                 if isinstance(d.get(k), str)}}
+    d["warnings"] = [safe_field(w) for w in d["warnings"]]
     lines = [
         f"run {d['run_id']} ({d['kind']})  {d['path']}",
         f"  started {d['started_utc']}  alpha {f(d['alpha_deg'], 2)} deg  "
@@ -102,7 +106,7 @@ def format_inspect_doc(doc: dict[str, Any]) -> str:
     """Text of :func:`inspect_path`'s document; file text is made terminal-safe."""
     parts = [format_inspect(r) for r in doc["runs"]]
     if doc["bad"]:
-        parts.append("refused files:\n" + "\n".join(f"  {b['reason']}" for b in doc["bad"]))
+        parts.append("refused files:\n" + "\n".join(f"  {safe_field(b['reason'])}" for b in doc["bad"]))
     kinds: dict[str, int] = {}
     for r in doc["runs"]:
         kinds[r["kind"]] = kinds.get(r["kind"], 0) + 1
