@@ -9,7 +9,7 @@ import typer
 
 from ftbsysid.cli import datasets_app
 from ftbsysid.cli.common import _progress, _run
-from ftbsysid.cli.inputs import check_counts
+from ftbsysid.cli.inputs import BadOption, check_counts
 
 
 @datasets_app.command("make")
@@ -31,6 +31,10 @@ def datasets_make(
         from ftbsysid.datasets.visibility import with_effects
 
         check_counts(("--seed", seed, 0))
+        if overwrite and any(outdir.glob("*.h5")) and not (outdir / "truth.json").exists():
+            # --overwrite replaces a synthetic campaign, never a folder of the rig's run logs
+            raise BadOption(f"{outdir}: holds run files but no truth.json: not a synthetic campaign; "
+                            "not overwritten")
         spec = (CampaignSpec.from_file(params) if params else CampaignSpec()).chosen(family=family, plan_preset=plan_preset)
         spec, extra = with_effects(spec, seed, effects, visibility)
         with _progress(quiet, "simulating runs") as tick:

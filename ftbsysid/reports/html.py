@@ -219,10 +219,11 @@ def render_gap_report(gap: Any, campaign: Any, *, title: str = "gap diagnosis", 
 
 
 def write_html(path: str | Path, text: str) -> Path:
-    """Write a rendered report atomically."""
-    from ftbsysid.util import atomic_write_text
+    """Write a rendered report atomically, with unprintable characters from the files' text
+    (bidi overrides, controls) shown as escapes: HTML escaping leaves them active."""
+    from ftbsysid.util import atomic_write_text, safe_html
 
-    return atomic_write_text(path, text)
+    return atomic_write_text(path, safe_html(text))
 
 
 def write_report(path: str | Path, ident: Any, campaign: Any, **kw: Any) -> Path:
