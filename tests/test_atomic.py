@@ -25,7 +25,7 @@ from ftbsysid.util import (
     safe_json_text,
     safe_text,
 )
-from ftbsysid.cli import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK, app
+from ftbsysid.cli import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, app
 
 runner = CliRunner()
 
@@ -184,7 +184,7 @@ def test_campaign_with_one_bad_file_processes_the_rest(camp):
     bad.write_bytes(bad.read_bytes()[:5000])  # a crash while the rig wrote it
     r = runner.invoke(app, ["static", str(camp), "-q", "--json", str(camp.parent / "s.json")])
     # exit 1: this small campaign's holds do not span gamma (no derivatives), not the bad file
-    assert r.exit_code == 1 and "error: static: no value for" in r.output, r.output
+    assert r.exit_code == EXIT_FAILED and "error: static: no value for" in r.output, r.output
     skipped = [line for line in r.output.splitlines() if line.startswith("skipped:")]
     assert len(skipped) == 1 and bad.name in skipped[0] and ": file: " in skipped[0]
     doc = json.loads((camp.parent / "s.json").read_text())

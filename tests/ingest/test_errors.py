@@ -304,3 +304,113 @@ def test_free_run_without_release_or_motion(copy_sample):
         replace(h, "suspension/accel", np.tile(h["suspension/accel"].attrs["zero_volts"],
                                                (m, 1)).astype(np.float32))
     refused(copy_sample("run_0002.h5", f), "/events", contains="no motion")
+
+
+# --------------------------------------------------------------------------- broken balance
+
+
+def _set_cal(fn):
+    def mutate(h):
+        c = h["daq/balance"].attrs["calibration"].astype(float)
+        h["daq/balance"].attrs["calibration"] = fn(c)
+    return mutate
+
+
+def _rank5(c):
+    c[5] = 0.5 * c[1] - 2.0 * c[3]
+    return c
+
+
+def _ill(c, factor):
+    u, s, vt = np.linalg.svd(c)
+    s[-1] /= factor
+    return (u * s) @ vt
+
+
+@pytest.mark.parametrize("fn,contains", [(_rank5, "singular (rank 5 < 6)"),
+                                         (lambda c: np.zeros_like(c), "all zero"),
+                                         (lambda c: _ill(c, 1e5), "ill-conditioned (condition number 4.27e+06 > 1e+06)")])
+def test_broken_calibration_is_refused(copy_sample, fn, contains):
+    """Each of these gave loads from a broken balance with no error before (rank 5: K_n
+    -0.015 against -0.073 on the same run unmodified)."""
+    refused(copy_sample("run_0001.h5", _set_cal(fn)), "/daq/balance@calibration", contains=contains)
+
+
+def test_conditioned_calibration_within_the_bound_is_read_as_is(copy_sample):
+    p = copy_sample("run_0001.h5", _set_cal(lambda c: _ill(c, 1e4)))      # condition number 4.3e5
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IngestWarning)
+        run, ref = load(p), load(copy_sample("run_0001.h5", out="ref.h5"))
+    assert run.data["phi"].equals(ref.data["phi"]) and np.isfinite(run.data["Mx"]).all()
+    assert not run.data["Mx"].equals(ref.data["Mx"])
+
+
+def _balance(fn):
+    def mutate(h):
+        b = h["daq/balance"][()]
+        fn(b)
+        replace(h, "daq/balance", b)
+    return mutate
+
+
+def test_dead_balance_is_refused(copy_sample):
+    def dead(b):
+        b[:] = b[0]
+    refused(copy_sample("run_0002.h5", _balance(dead)), "/daq/balance", contains="dead balance")
+
+
+def test_dead_bridge_is_refused(copy_sample):
+    def dead(b):
+        b[:, 5] = 0.125
+    refused(copy_sample("run_0002.h5", _balance(dead)), "/daq/balance[Mz]", contains="dead bridge: constant at +0.125 V")
+
+
+def test_saturated_bridge_is_refused_a_short_stretch_masked(copy_sample):
+    def sat(frac):
+        def f(b):
+            b[: int(frac * len(b)), 0] = max(9.9997, float(b[:, 0].max()))
+        return f
+    refused(copy_sample("run_0002.h5", _balance(sat(0.6))), "/daq/balance[Fx]", contains="saturated")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IngestWarning)
+        run = load(copy_sample("run_0002.h5", _balance(sat(0.1)), out="short.h5"))
+    assert "/daq/balance[Fx]" in run.meta.masked
+
+
+def test_messages_never_show_numpy_reprs(copy_sample):
+    def sync(h):
+        s = h["daq/sync"][()]
+        s[3] = 255
+        replace(h, "daq/sync", s)
+
+    def time(h):
+        t = h["daq/t"][()]
+        t[7] = t[6]
+        replace(h, "daq/t", t)
+
+    for fn, field in ((sync, "/daq/sync"), (time, "/daq/t")):
+        e = refused(copy_sample("run_0001.h5", fn), field)
+        assert "np." not in str(e) and "array(" not in str(e), str(e)
+    assert "found 255" in str(refused(copy_sample("run_0001.h5", sync, out="s.h5"), "/daq/sync"))
+
+
+def test_duplicate_runs_are_refused_after_the_first(tmp_path, raw_copy):
+    import shutil
+
+    from ftbsysid.ingest import load_campaign
+
+    a = raw_copy("run_0001.h5")
+    shutil.copyfile(a, tmp_path / "run_0007.h5")                      # the same bytes
+    b = tmp_path / "run_0008.h5"
+    shutil.copyfile(a, b)
+    import h5py
+
+    with h5py.File(b, "r+") as h:                                     # other bytes, same run_id
+        h.attrs["operator_notes"] = "second copy"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IngestWarning)
+        c = load_campaign(tmp_path)
+    assert [r.meta.path for r in c.runs] == [str(a)]
+    why = dict(c.bad)
+    assert why[str(tmp_path / "run_0007.h5")].endswith(f"file: same content as {a} (a duplicate run)")
+    assert ": @run_id: " in why[str(b)] and str(a) in why[str(b)]

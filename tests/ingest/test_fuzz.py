@@ -17,6 +17,8 @@ test_fuzz_regressions.py.
 
 from __future__ import annotations
 
+import io
+import json
 import math
 import tempfile
 import warnings
@@ -25,7 +27,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from ingest_helpers import SAMPLES, mutated, replace
 
@@ -37,7 +39,12 @@ from ftbsysid.ingest import (
     inspect_run,
     load,
 )
-from ftbsysid.ingest.reader import ADC_CHANNELS
+from ftbsysid.ingest.reader import ADC_CHANNELS, STREAM_SPECS, Checker, scan_stream, stream_header
+from ftbsysid.ingest.reader.contract import CALIBRATION_COND_MAX, SATURATED_FRACTION
+from ftbsysid.ingest.reader.header import daq_calibration, read_root
+from ftbsysid.ingest.reader.runfile import check_balance
+from ftbsysid.util import safe_json_text
+from typer.testing import CliRunner
 
 FUZZ = settings(max_examples=25, deadline=10_000, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
@@ -492,3 +499,297 @@ def test_clock_jump_mid_run_is_refused(bases, data):
         kind, e = outcome(mutated(bases[name], Path(d) / "jump.h5", fn))
     assert kind == "refused" and isinstance(e, ClockSyncError), e
     assert e.field in ("/suspension/sync", "/blowing/sync")
+
+
+# --------------------------------------------------------------------------- broken balance and metadata text
+#
+# The oracle of these properties, as for the rest: a refusal naming the file, the group and
+# the field on one line, or a read whose numbers are those of the unbroken file (exactly
+# where the corruption does not touch them). Most examples call the reader's own checks on
+# files held in memory (milliseconds each); fewer load whole corrupted copies, and a few go
+# through the command line.
+
+MANY = settings(FUZZ, max_examples=650, deadline=2_000)
+CHANNELS6 = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")
+FAKE = "fuzz.h5"
+
+
+def _sample_cal() -> np.ndarray:
+    with h5py.File(SAMPLES / "run_0001.h5", "r") as h:
+        return np.asarray(h["daq/balance"].attrs["calibration"], float)
+
+
+BASE_CAL = _sample_cal()
+BASE_COND = float(np.linalg.cond(BASE_CAL))
+
+
+def corrupt_calibration(data) -> tuple[np.ndarray, bool | None]:
+    """A corrupted copy of the sample's calibration and whether the reader must refuse it
+    (None: the corruption's outcome rests on the condition number alone)."""
+    c = BASE_CAL.copy()
+    how = data.draw(st.sampled_from(["zero", "row", "column", "combination", "scale_sv", "scale_all",
+                                     "permute", "perturb"]), "how")
+    i, j = data.draw(st.integers(0, 5), "i"), data.draw(st.integers(0, 5), "j")
+    if how == "zero":
+        return np.zeros((6, 6)), True
+    if how == "row":
+        c[i] = 0.0 if data.draw(st.booleans(), "zero row") else c[(i + 1) % 6]
+        return c, True
+    if how == "column":
+        c[:, j] = 0.0
+        return c, True
+    if how == "combination":
+        a, b = data.draw(st.floats(-3, 3), "a"), data.draw(st.floats(-3, 3), "b")
+        c[i] = a * c[(i + 1) % 6] + b * c[(i + 2) % 6]
+        return c, True
+    if how == "scale_sv":
+        k = data.draw(st.floats(0.0, 14.0), "decades")
+        u, s, vt = np.linalg.svd(c)
+        s[-1] *= 10.0 ** -k
+        return (u * s) @ vt, None
+    if how == "scale_all":
+        return c * 10.0 ** data.draw(st.floats(-4, 4), "decades"), False
+    if how == "permute":
+        return c[list(data.draw(st.permutations(range(6)), "order"))], False
+    return c * (1 + data.draw(st.floats(-1e-3, 1e-3), "rel")), False
+
+
+def _daq_group(h: h5py.File, cal: np.ndarray, volts: np.ndarray | None = None) -> h5py.Group:
+    """A minimal ``/daq`` group: balance with its attributes, pot_phi, t and sync."""
+    n = 2 if volts is None else len(volts)
+    g = h.create_group("daq")
+    g.attrs["rate_hz"] = 1000.0
+    g.create_dataset("t", data=np.arange(n) / 1000.0)
+    b = g.create_dataset("balance", data=np.zeros((n, 6), np.float32) if volts is None else volts)
+    b.attrs["channels"] = np.array([c.encode() for c in CHANNELS6])
+    b.attrs["calibration"] = cal
+    b.attrs["zero_volts"] = np.zeros(6)
+    p = g.create_dataset("pot_phi", data=np.linspace(-1, 1, n).astype(np.float32))
+    p.attrs["deg_per_volt"] = 10.0
+    p.attrs["zero_volts"] = 0.0
+    g.create_dataset("sync", data=(np.arange(n) // 37 % 2).astype(np.uint8))
+    return g
+
+
+def _assert_named(e: BadRunFile, field: str) -> None:
+    msg = str(e)
+    assert "\n" not in msg and msg.startswith(f"{FAKE}: {field}: ") and e.reason, msg
+    assert "np." not in msg, msg
+
+
+@MANY
+@given(data=st.data())
+def test_calibration_corruption_is_refused_or_read_exactly(data):
+    """Rank, conditioning, zeros: refused naming /daq/balance@calibration exactly when the
+    matrix cannot give loads (rank < 6 or condition number above the bound), else read
+    back bit for bit."""
+    cal, must_refuse = corrupt_calibration(data)
+    cond = float(np.linalg.cond(cal)) if np.any(cal) else np.inf
+    if must_refuse is None:
+        # a matrix near the bound is either side of it by rounding: no claim there
+        assume(abs(np.log10(cond) - np.log10(CALIBRATION_COND_MAX)) > 1e-3)
+        must_refuse = cond > CALIBRATION_COND_MAX
+    assert must_refuse == (not np.any(cal) or np.linalg.matrix_rank(cal) < 6 or cond > CALIBRATION_COND_MAX)
+    with h5py.File(io.BytesIO(), "w") as h:
+        g = _daq_group(h, cal)
+        try:
+            got = daq_calibration(Checker(FAKE), g)
+        except BadRunFile as e:
+            assert must_refuse, (str(e), cond)
+            _assert_named(e, "/daq/balance@calibration")
+            return
+    assert not must_refuse, cond
+    assert np.array_equal(got["balance"]["calibration"], cal)
+
+
+def _volts(data, n: int) -> tuple[np.ndarray, list[str]]:
+    """Quantised noisy bridge outputs with each channel ok, dead, saturated (most of the
+    run at the ADC limit) or clipped over a short stretch; and what each channel is."""
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1), "seed"))
+    q = 20.0 / 65536
+    v = np.round(rng.normal(0.0, 0.01, (n, 6)) / q) * q
+    states = data.draw(st.lists(st.sampled_from(["ok", "ok", "dead", "saturated", "stretch"]), min_size=6,
+                                max_size=6), "states")
+    if data.draw(st.integers(0, 9), "all dead") == 0:
+        states = ["dead"] * 6
+    for j, s in enumerate(states):
+        lim = 10.0 - q if data.draw(st.booleans(), "top") else -10.0
+        if s == "dead":
+            v[:, j] = data.draw(st.sampled_from([0.0, 0.125, lim, -3.5]), "at")
+        elif s in ("saturated", "stretch"):
+            frac = data.draw(st.floats(SATURATED_FRACTION + 0.02, 0.98) if s == "saturated"
+                             else st.floats(0.02, SATURATED_FRACTION - 0.05), "fraction")
+            k = max(5, int(frac * n))
+            i = data.draw(st.integers(0, n - k), "from")
+            v[i:i + k, j] = lim
+    return v.astype(np.float32), states
+
+
+@MANY
+@given(data=st.data())
+def test_balance_corruption_is_refused_or_masked(data):
+    """A dead balance (all six bridges constant), a dead bridge or a saturated one is
+    refused naming /daq/balance or that bridge; a short clipped stretch is read, and the
+    reader reports exactly its samples."""
+    n = 400
+    volts, states = _volts(data, n)
+    with h5py.File(io.BytesIO(), "w") as h:
+        _daq_group(h, BASE_CAL, volts)
+        c = Checker(FAKE)
+        g, rate, nn = stream_header(c, h, "daq", STREAM_SPECS["daq"])
+        info = scan_stream(c, g, "daq", rate, nn, STREAM_SPECS["daq"])
+        try:
+            check_balance(c, info, BASE_CAL)
+        except BadRunFile as e:
+            if all(s == "dead" for s in states):
+                _assert_named(e, "/daq/balance")
+            else:
+                j = next(j for j, s in enumerate(states) if s in ("dead", "saturated"))
+                _assert_named(e, f"/daq/balance[{CHANNELS6[j]}]")
+            return
+    assert all(s in ("ok", "stretch") for s in states), states
+    for j, s in enumerate(states):
+        lab = f"/daq/balance[{CHANNELS6[j]}]"
+        if s == "stretch":
+            lim = volts[:, j].max() if info.clip[lab]["hi"] is not None else volts[:, j].min()
+            assert info.clip[lab]["n"] == int(np.sum(volts[:, j] == lim)), info.clip[lab]
+        else:
+            assert lab not in info.clip
+
+
+#: Any text but surrogates (which UTF-8, and so HDF5, cannot hold) and NUL (which an
+#: HDF5 string cannot hold): every other Unicode category, controls and bidi overrides too.
+TEXT = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), max_size=30)
+
+
+def _root_attrs() -> dict:
+    with h5py.File(SAMPLES / "run_0001.h5", "r") as h:
+        return dict(h.attrs)
+
+
+BASE_ROOT = _root_attrs()
+BASE_DOC: dict = {}
+
+
+def _base_doc() -> dict:
+    if not BASE_DOC:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", IngestWarning)
+            BASE_DOC.update(inspect_run(load(SAMPLES / "run_0001.h5")))
+    return BASE_DOC
+
+
+@settings(MANY, max_examples=700)
+@given(field=st.sampled_from(["run_id", "operator_notes", "started_utc"]), text=TEXT, as_bytes=st.booleans())
+def test_metadata_text_is_kept_and_printed_on_its_line(field, text, as_bytes):
+    """Any text in run_id, operator_notes or started_utc is read exactly (only an empty
+    run_id is refused, naming @run_id); printed, it stays on its line with every
+    unprintable character escaped, and the JSON keeps it."""
+    with h5py.File(io.BytesIO(), "w") as h:
+        for k, v in BASE_ROOT.items():
+            h.attrs[k] = v
+        h.attrs[field] = text.encode("utf-8") if as_bytes else text
+        c = Checker(FAKE)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", IngestWarning)  # an unparsed start time
+                root = read_root(c, h)
+        except BadRunFile as e:
+            assert field == "run_id" and not text.strip(), str(e)
+            _assert_named(e, "@run_id")
+            return
+    assert root[field] == text
+    assert all(root[k] == BASE_ROOT[k].decode() if isinstance(BASE_ROOT[k], bytes) else True
+               for k in ("kind", "run_id") if k != field)
+    base = _base_doc()
+    doc = {**base, field: text, "warnings": list(base["warnings"]) + c.warnings}
+    ref = format_inspect({**base, "operator_notes": "x", "warnings": doc["warnings"]})
+    out = format_inspect(doc)
+    n_ref = len(ref.split("\n")) - (0 if field != "operator_notes" or text else 1)
+    assert len(out.split("\n")) == n_ref
+    assert all(ch.isprintable() for ch in out.replace("\n", "")), repr(out)
+    js = safe_json_text(json.dumps(doc, ensure_ascii=False))
+    assert all(ch.isprintable() for ch in js.replace("\n", "")) and json.loads(js)[field] == text
+
+
+REFS: dict = {}
+
+
+def _ref(path: Path):
+    if path not in REFS:
+        REFS[path] = load_quiet(path)
+    return REFS[path]
+
+
+def _file_corruption(h, data) -> tuple[str, str | None]:
+    """Corrupt a real file's calibration, balance or text; return (kind, the field a
+    refusal must name, or None when the file must be read)."""
+    kind = data.draw(st.sampled_from(["calibration", "dead_all", "dead_one", "saturate", "text"]), "kind")
+    b = h["daq/balance"]
+    if kind == "calibration":
+        cal, refuse = corrupt_calibration(data)
+        b.attrs["calibration"] = cal
+        cond = float(np.linalg.cond(cal)) if np.any(cal) else np.inf
+        assume(refuse is not None or abs(np.log10(cond) - 6) > 1e-3)
+        return kind, "/daq/balance@calibration" if (refuse or (refuse is None and cond > 1e6)) else None
+    if kind == "text":
+        h.attrs[data.draw(st.sampled_from(["operator_notes", "started_utc"]), "field")] = data.draw(TEXT, "text")
+        return kind, None
+    x = b[()]
+    j = data.draw(st.integers(0, 5), "bridge")
+    if kind == "dead_all":
+        x[:] = x[0]
+    elif kind == "dead_one":
+        x[:, j] = x[0, j]
+    else:
+        x[: int(0.8 * len(x)), j] = max(np.float32(10.0 - 20 / 65536), x[:, j].max())
+    replace(h, "daq/balance", x)
+    return kind, "/daq/balance" if kind == "dead_all" else f"/daq/balance[{CHANNELS6[j]}]"
+
+
+@settings(FUZZ, max_examples=100)
+@given(data=st.data())
+def test_corrupted_real_files_refused_or_numbers_unchanged(bases, data):
+    """The same corruptions in whole files: a refusal naming the field, or a run whose
+    numbers are the unbroken file's (all of them after a text change; all but the loads
+    after an accepted calibration)."""
+    name = data.draw(st.sampled_from(["sample_step", "sample_free", "gen_static", "gen_step"]), "base")
+    found: dict = {}
+
+    def fn(h):
+        found["kind"], found["field"] = _file_corruption(h, data)
+
+    with tempfile.TemporaryDirectory() as d:
+        kind, res = outcome(mutated(bases[name], Path(d) / "fuzz.h5", fn))
+    if found["field"] is not None:
+        assert kind == "refused" and res.field == found["field"], (found, res)
+        return
+    assert kind == "loaded", (found, res)
+    ref = _ref(bases[name]).data
+    same = list(ref.columns) if found["kind"] == "text" else \
+        [c for c in ref.columns if c not in ("Fx", "Fy", "Fz", "Mx", "My", "Mz", "M_phi", "M_gamma", "C_l", "C_n")]
+    assert res.data[same].equals(ref[same])
+
+
+@settings(FUZZ, max_examples=25, deadline=30_000)
+@given(data=st.data())
+def test_command_line_on_corrupted_files(bases, data):
+    """Through the command line: exit 2 with one line naming the file and the field, or
+    exit 0 with one run read, never anything else."""
+    from ftbsysid.cli import app
+
+    found: dict = {}
+
+    def fn(h):
+        found["kind"], found["field"] = _file_corruption(h, data)
+
+    with tempfile.TemporaryDirectory() as d:
+        p = mutated(bases["sample_step"], Path(d) / "fuzz.h5", fn)
+        r = CliRunner().invoke(app, ["inspect", str(p)])
+    if found["field"] is not None:
+        lines = r.output.strip().splitlines()
+        assert r.exit_code == 2 and len(lines) == 1, r.output
+        assert lines[0].startswith(f"error: {p}: {found['field']}: "), lines
+    else:
+        assert r.exit_code == 0 and "1 run(s) read" in r.output, r.output
+        assert all(ch.isprintable() for ch in r.output.replace("\n", "")), repr(r.output)
