@@ -307,3 +307,54 @@ def test_probe_leaves_the_run_logs_unchanged(samples):
         assert "Traceback" not in r.output and not isinstance(r.exception, (AssertionError, TypeError)), (cmd, r.output)
         after = _sha(samples)
         assert {k: after.get(k) for k in before} == before, cmd
+
+
+# --------------------------------------------------------------------------- the README's examples
+
+
+def _readme_lines() -> set[str]:
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    part = text[text.index("## Exit codes"):text.index("## Python API")]
+    return {ln.strip().strip("`") for ln in part.splitlines() if ln.strip()} | \
+        {m for ln in part.splitlines() for m in ln.split("`") if m.startswith(("error: ", "skipped: "))}
+
+
+def test_readme_error_examples_are_what_the_code_prints(tmp_path, monkeypatch):
+    """Each error line quoted in the README's exit-code section, produced by the code."""
+    monkeypatch.chdir(tmp_path)
+    readme = _readme_lines()
+
+    def cal(h, c):
+        h["daq/balance"].attrs["calibration"] = c
+
+    def mz(h):
+        b = h["daq/balance"][()]
+        b[:, 5] = 0.125
+        del h["daq/balance"]
+        d = h.create_dataset("daq/balance", data=b)
+        with h5py.File(SAMPLES / "run_0001.h5", "r") as src:
+            for k, v in src["daq/balance"].attrs.items():
+                d.attrs[k] = v
+
+    c5 = np.eye(6)
+    c5[5] = c5[4] + c5[3]
+    got = []
+    for fn in (lambda h: cal(h, np.eye(6)[:, :5]), lambda h: cal(h, c5), mz):
+        shutil.copyfile(SAMPLES / "run_0001.h5", "run_0007.h5")
+        with h5py.File("run_0007.h5", "r+") as h:
+            fn(h)
+        got.append(runner.invoke(app, ["inspect", "run_0007.h5"]))
+    for n in ("run_0001.h5", "run_0004.h5"):
+        shutil.copyfile(SAMPLES / n, n)
+    got.append(runner.invoke(app, ["fit-step", "run_0001.h5", "--json", "run_0004.h5"]))
+    Path("step.json").write_text('{"parameters": {"tau_l": "forty ms"}}')
+    Path("day1").mkdir()
+    got.append(runner.invoke(app, ["fit-free", "day1", "--blowing", "step.json"]))
+    got.append(runner.invoke(app, ["fit-free", "day1", "--starts", "0"]))
+    for r in got:
+        line = _one_error(r)
+        assert line in readme, line
+    shutil.copyfile(SAMPLES / "run_0004.h5", "day1/run_0004.h5")
+    shutil.copyfile(SAMPLES / "run_0004.h5", "day1/run_0009.h5")
+    r = runner.invoke(app, ["fit-step", "day1", "-q"])
+    assert r.exit_code == 0 and r.output.strip() in readme, r.output
