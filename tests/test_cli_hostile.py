@@ -254,7 +254,9 @@ def test_newline_and_bidi_in_run_id_are_escaped(samples, tmp_path):
     assert not any(ln.startswith(("INJECTED", "line two")) for ln in r.output.splitlines()), r.output
     assert "\u202e" not in r.output and "\u2066" not in r.output and "\u200f" not in r.output
     assert "step\\x0aINJECTED\\u202eevil\\x09tab" in r.output
-    doc = json.loads(runner.invoke(app, ["inspect", str(p), "--json"]).output)
+    out = runner.invoke(app, ["inspect", str(p), "--json"]).output
+    assert "\u202e" not in out and "\u2066" not in out
+    doc = json.loads(out)
     assert doc["runs"][0]["run_id"] == HOSTILE_ID          # escaped for the terminal, not lost
     html = tmp_path / "step.html"
     r = runner.invoke(app, ["fit-step", str(p), "--report", str(html)])

@@ -10,7 +10,7 @@ import typer
 from ftbsysid.cli import app
 from ftbsysid.cli.common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, _block, _campaign, _guard, _one_line, _run,
                                  _write_json)
-from ftbsysid.cli.inputs import check_counts, check_positive, check_text_file, load_static
+from ftbsysid.cli.inputs import check_counts, check_text_file, load_static
 
 
 @app.command()
@@ -47,7 +47,6 @@ def control(
 
         try:
             check_counts(("--draws", draws, 0), ("--nonlinear-draws", nonlinear_draws, 0), ("--seed", seed, 0))
-            check_positive(("--duration", duration), ("--rate", rate), ("--cmu-max", cmu_max))
             _guard([json_out, report_out], [runs], [fit, static_db])
             check_text_file(fit, "fit document")
             try:

@@ -28,13 +28,6 @@ def check_counts(*checks: tuple[str, float, float]) -> None:
             raise BadOption(f"{name} must be >= {lo:g}, got {value:g}")
 
 
-def check_positive(*checks: tuple[str, float]) -> None:
-    """Refuse option values that are not finite and > 0: ``(name, value)`` each."""
-    for name, value in checks:
-        if not 0 < value < float("inf"):
-            raise BadOption(f"{name} must be > 0, got {value:g}")
-
-
 def parse_outputs(text: str, known: Sequence[str]) -> list[str]:
     """The comma-separated output channels of ``--outputs``, each one of ``known``.
 
