@@ -209,3 +209,22 @@ def test_escape_sequences_in_notes_never_reach_the_terminal(small_campaign, tmp_
     assert doc["runs"][0]["operator_notes"] == HOSTILE  # escaped for the terminal, not lost
     text = runner.invoke(app, ["inspect", str(dst)]).output
     assert "\\x1b[31mRED" in text and "\\x9b2J" in text
+
+
+def test_unwritable_folder_is_named_not_the_temporary_file(tmp_path, monkeypatch):
+    """A folder the writer cannot create a file in is reported by its own name (the
+    temporary file's name means nothing to the user), and nothing is left behind."""
+    import tempfile
+
+    from ftbsysid.util import BadOutput
+
+    def denied(*a, dir=None, **k):
+        raise PermissionError(13, "Permission denied", os.path.join(dir, ".x.json.abc123.tmp"))
+
+    monkeypatch.setattr(tempfile, "mkstemp", denied)
+    for write in (lambda p: atomic_write_text(p, "x"), lambda p: atomic_path(p).__enter__()):
+        with pytest.raises(BadOutput) as ei:
+            write(tmp_path / "ro" / "x.json")
+        msg = str(ei.value)
+        assert f"cannot write in folder {tmp_path / 'ro'} (Permission denied)" in msg and ".tmp" not in msg
+    assert _leftovers(tmp_path) == []
