@@ -331,8 +331,7 @@ def _ill(c, factor):
                                          (lambda c: np.zeros_like(c), "all zero"),
                                          (lambda c: _ill(c, 1e5), "ill-conditioned (condition number 4.27e+06 > 1e+06)")])
 def test_broken_calibration_is_refused(copy_sample, fn, contains):
-    """Each of these gave loads from a broken balance with no error before (rank 5: K_n
-    -0.015 against -0.073 on the same run unmodified)."""
+    """A calibration that cannot give loads is an error naming it, never numbers."""
     refused(copy_sample("run_0001.h5", _set_cal(fn)), "/daq/balance@calibration", contains=contains)
 
 
