@@ -244,6 +244,7 @@ def test_duplicate_run_is_skipped_and_the_sigma_unchanged(tmp_path):
 HOSTILE_ID = "step\nINJECTED\u202eevil\ttab"
 
 
+@pytest.mark.filterwarnings("ignore:Glyph .* missing from font")  # the figures draw the id as it is
 def test_newline_and_bidi_in_run_id_are_escaped(samples, tmp_path):
     p = samples / "run_0001.h5"
     with h5py.File(p, "r+") as h:
