@@ -104,7 +104,9 @@ class OutputErrorProblem:
         self.pk = pk
         self._coef0: np.ndarray | None = None  # copied only when a table mode is fitted
         self.modes = [StaticTables(tables.phi, tables.gamma, tables.cmu, *mode_arrays(m)) for m in modes]
-        self.mode_coef = [np.array(m.packed().coef) for m in self.modes]
+        # packed once: every Jacobian steps each mode, and packing is the costly part
+        self.mode_packed = [m.packed() for m in self.modes]
+        self.mode_coef = [np.array(m.coef) for m in self.mode_packed]
         self.n_z = n_z  # fitted modes (the first n_z)
         self.eff = eff
         self.t_cat = np.ascontiguousarray(np.concatenate([d.t for d in data]))
@@ -184,8 +186,8 @@ class OutputErrorProblem:
         if z.size == 0 or not np.any(z):
             return self.pk
         coef = self.coef0.copy()
-        for k, zk in enumerate(z):
-            coef += zk * self.mode_coef[k]
+        for k in np.flatnonzero(z):
+            coef += z[k] * self.mode_coef[k]
         return PackedTables(self.pk.phi, self.pk.gamma, self.pk.cmu, coef, self.pk.k0)
 
     def mode_step(self, pk: PackedTables, x0s: np.ndarray, ic: np.ndarray, k: int,
@@ -193,7 +195,7 @@ class OutputErrorProblem:
         """``pk`` and ``x0s`` (those of some z) with mode k moved by dz more: the packed
         coefficients and the steady lags are linear in z, so one mode's share is added
         (O(1) in the number of modes, where ``packed``/``x0s`` of the new z are O(n))."""
-        m = self.modes[k].packed()
+        m = self.mode_packed[k]
         x0 = x0s.copy()
         for r in range(self.n_runs):
             a0, b0, fa, fb = kernel.eval_table(m.phi, m.gamma, m.cmu, m.coef, m.k0, float(ic[r, 0]),
@@ -214,7 +216,7 @@ class OutputErrorProblem:
         for k, zk in enumerate(z):
             if zk:
                 # a mode moves the total moment: its cmu = 0 part feeds lambda, the rest zeta
-                mk = self.modes[k].packed()
+                mk = self.mode_packed[k]
                 a0, b0, fa, fb = kernel.eval_table(mk.phi, mk.gamma, mk.cmu, mk.coef, mk.k0, float(phi0),
                                                     float(gam0), float(c0))
                 m1, m2 = m1 + zk * a0, m2 + zk * b0

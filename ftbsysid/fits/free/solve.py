@@ -14,13 +14,20 @@ import numpy as np
 from ftbsysid.fits.free.data import FreeRunData
 from ftbsysid.fits.free.problem import OutputErrorProblem
 from ftbsysid.fits.free.starts import Bounds
+from ftbsysid.fits.lm import levenberg_marquardt_qr
+
+#: Converged when the Gauss-Newton step would lower the cost (half the chi-square of the
+#: noise-weighted residual) by less than this: the minimum is then within about 0.015
+#: standard errors, far below what any figure of the fit resolves.
+GN_TOL = 1e-4
 
 
 def solve(prob: OutputErrorProblem, x0: np.ndarray, bounds: Bounds, max_nfev: int, ftol: float = 1e-12) -> Any:
     """Minimise ``prob.residual`` from ``x0``.
 
-    Levenberg-Marquardt (MINPACK) follows the narrow valleys of these fits far better
-    than the trust-region reflective method; the bounds (positive lags, positive
+    Levenberg-Marquardt (:func:`ftbsysid.fits.lm.levenberg_marquardt_qr`, MINPACK's
+    regularised step on a LAPACK QR factor) follows the narrow valleys of these fits far
+    better than the trust-region reflective method; the bounds (positive lags, positive
     effective inertias) are rarely active, and when LM ends outside them the bounded
     trust-region method takes over from the clipped point.
 
@@ -32,7 +39,7 @@ def solve(prob: OutputErrorProblem, x0: np.ndarray, bounds: Bounds, max_nfev: in
     bounds : Bounds
         Bounds, scales and difference steps of x.
     max_nfev : int
-        Iteration limit.
+        Budget of residual evaluations.
     ftol : float
         Relative cost change at which to stop.
 
@@ -45,8 +52,8 @@ def solve(prob: OutputErrorProblem, x0: np.ndarray, bounds: Bounds, max_nfev: in
     steps, scale = bounds.steps, bounds.scale
     lo = np.asarray(bounds.lo, float)
     hi = np.asarray(bounds.hi, float)
-    sol = least_squares(prob.residual, x0, jac=lambda v: prob.jac(v, steps), method="lm", x_scale=scale,
-                        max_nfev=max_nfev, ftol=ftol, xtol=1e-12, gtol=1e-12)
+    sol = levenberg_marquardt_qr(prob.residual, lambda v: prob.jac(v, steps), x0, scale, max_nfev, ftol=ftol,
+                                 gn_tol=GN_TOL)
     if np.all(sol.x > lo) and np.all(sol.x < hi):
         return sol
     xc = np.clip(sol.x, lo + 1e-9 * scale, hi - 1e-9 * scale)

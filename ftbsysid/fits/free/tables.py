@@ -18,6 +18,7 @@ from ftbsysid.fits.free.data import FreeRunData
 from ftbsysid.fits.free.problem import OutputErrorProblem, mode_arrays
 from ftbsysid.fits.free.solve import solve
 from ftbsysid.fits.free.starts import Bounds
+from ftbsysid.fits.lm import blas_single_thread
 from ftbsysid.model import StaticTables
 
 #: Share of the region's (correlation) variance the region modes must carry, and at
@@ -99,12 +100,15 @@ def informed_rotation(prob: OutputErrorProblem, x: np.ndarray,
     J = (Sz * prob.w[:, :, None]).reshape(-1, K)
     if not np.all(np.isfinite(J)):
         return None
-    _, sv, Vt = np.linalg.svd(J, full_matrices=False)
+    sv, Vt = right_singular(J)
     r = int(min(np.sum(sv > LIS_THRESHOLD), LIS_MAX_REFINED))
     arrays = [mode_arrays(m) for m in modes]
     Mp = np.stack([a for a, _ in arrays])
     Mg = np.stack([b for _, b in arrays])
-    rotated = tuple((np.tensordot(v, Mp, 1), np.tensordot(v, Mg, 1)) for v in Vt)
+    with blas_single_thread():
+        Rp = (Vt @ Mp.reshape(K, -1)).reshape((K, *Mp.shape[1:]))
+        Rg = (Vt @ Mg.reshape(K, -1)).reshape((K, *Mg.shape[1:]))
+    rotated = tuple(zip(Rp, Rg))
     z_old = np.zeros(K)
     z_old[: prob.n_z] = x[prob.i_z: prob.i_z + prob.n_z]
     zeta = Vt @ z_old
@@ -112,6 +116,20 @@ def informed_rotation(prob: OutputErrorProblem, x: np.ndarray,
     info = {"informed_directions": r, "singular_values": [float(v) for v in sv[: max(r, 10)]],
             "largest_propagated": float(sv[r]) if r < sv.size else 0.0}
     return rotated, r, x_rot, info
+
+
+def right_singular(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Singular values (largest first) and right singular vectors (rows) of a tall J.
+
+    From the eigen-decomposition of the small Gram matrix J^T J, an order of magnitude
+    cheaper than the SVD of J itself; squaring the condition number costs accuracy only
+    in the directions of tiny singular values, which are propagated, not refined, and
+    still form an orthonormal basis with the others.
+    """
+    with blas_single_thread():
+        w, V = np.linalg.eigh(J.T @ J)
+    order = np.argsort(w)[::-1]
+    return np.sqrt(np.clip(w[order], 0.0, None)), V[:, order].T
 
 
 def refit_informed(prob: OutputErrorProblem, sol: Any, modes: Sequence[Any], bounds: Bounds, max_nfev: int,
