@@ -24,15 +24,46 @@ def _samples(repo: Path) -> Path:
 SAMPLES = _samples(REPO)
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Leave out the tests marked ``browser`` unless the ``-m`` expression names them: they
+    """Leave out the tests marked ``browser`` unless the ``-m`` expression names them (they
     need chromium, which a fresh machine lacks, and a ``-m`` given on the command line
-    replaces the one in ``addopts``."""
-    if "browser" in (config.getoption("markexpr") or ""):
-        return
-    drop = [it for it in items if it.get_closest_marker("browser") is not None]
-    if drop:
-        config.hook.pytest_deselected(items=drop)
-        items[:] = [it for it in items if it.get_closest_marker("browser") is None]
+    replaces the one in ``addopts``); then group and order the tests for the workers."""
+    if "browser" not in (config.getoption("markexpr") or ""):
+        drop = [it for it in items if it.get_closest_marker("browser") is not None]
+        if drop:
+            config.hook.pytest_deselected(items=drop)
+            items[:] = [it for it in items if it.get_closest_marker("browser") is None]
+    _schedule(items)
+
+
+def _uses_module_fixture(item: pytest.Item) -> bool:
+    """Whether ``item`` uses a fixture built once per module (or class or package); True
+    when pytest does not say, the safe side."""
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return True
+    return any(d.scope in ("module", "class", "package")
+               for defs in info.name2fixturedefs.values() for d in defs)
+
+
+def _schedule(items: list[pytest.Item]) -> None:
+    """Work units for ``--dist loadgroup``, long ones first.
+
+    A test that uses a module fixture joins its file's group (``xdist_group``), so that
+    the fixture is built on one worker only; every other test is a unit of its own and
+    goes to whichever worker is free. Units holding a ``slow`` test are sent first
+    (stable, with ``--no-loadscope-reorder``) so that no long one starts last while the
+    other worker idles.
+    """
+    unit: dict[int, str] = {}
+    for it in items:
+        if _uses_module_fixture(it):
+            group = it.nodeid.split("::")[0]
+            it.add_marker(pytest.mark.xdist_group(group))
+            unit[id(it)] = group
+        else:
+            unit[id(it)] = it.nodeid
+    slow_units = {unit[id(it)] for it in items if it.get_closest_marker("slow") is not None}
+    items.sort(key=lambda it: unit[id(it)] not in slow_units)
 
 
 #: A short test day: one of each kind of run, enough for the round trip.
