@@ -31,7 +31,9 @@ FULL_FIGURES = {"correlation-free", "step", "static", "free-motion", "residuals"
 
 @pytest.fixture(scope="module")
 def fitted(small_campaign, tmp_path_factory):
-    """The small campaign with hostile operator notes, identified (one optimiser start)."""
+    """The small campaign with hostile operator notes, identified by a short free fit (one
+    start, the whole horizon only, the static tables as measured): what is tested is the
+    report of a fit, which these claims hold for whatever the fit found."""
     camp_dir = tmp_path_factory.mktemp("html") / "camp"
     shutil.copytree(small_campaign, camp_dir)
     with h5py.File(sorted(camp_dir.glob("*.h5"))[-1], "r+") as f:
@@ -41,7 +43,7 @@ def fitted(small_campaign, tmp_path_factory):
         camp = ftbsysid.load_campaign(camp_dir)
         db = build_static_database(camp)
         step = StepFit().fit(camp.step)
-        free = FreeFit(starts=1).fit(camp, db, blowing=step)
+        free = FreeFit(starts=1, horizons=(1.0,), refine_static=False).fit(camp, db, blowing=step)
     return camp_dir, camp, Identification(db, step, free)
 
 
