@@ -29,6 +29,7 @@ def make(folder: Path, seed: int) -> Path:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", default="0,1,2", help="campaign seeds, comma separated")
+    p.add_argument("--no-warm-up", action="store_true", help="time the first run too (numba compiles in it)")
     p.add_argument("--timeout", type=float, default=1800.0, help="per command [s]")
     add_base_options(p)
     args = p.parse_args(argv)
@@ -37,8 +38,9 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench_fit_free") as tmp:
         camps = [make(Path(tmp) / f"camp_{s}", s) for s in seeds]
         for label, tree in trees(args):
-            cli(tree, ["fit-free", str(camps[0]), "--quiet", "--json", str(Path(tmp) / f"warm_{label}.json")],
-                args.timeout)
+            if not args.no_warm_up:
+                cli(tree, ["fit-free", str(camps[0]), "--quiet", "--json", str(Path(tmp) / f"warm_{label}.json")],
+                    args.timeout)
             for s, camp in zip(seeds, camps):
                 t = cli(tree, ["fit-free", str(camp), "--quiet", "--json", str(Path(tmp) / f"{label}_{s}.json")],
                         args.timeout)
