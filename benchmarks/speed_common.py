@@ -25,6 +25,9 @@ from typing import Any, Sequence
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
+# the benchmarks make their inputs with this tree's package, installed or not
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
 #: The baseline the speed issue measures against (a read-only checkout of it).
 BASE_COMMIT = "09e3578"
 BASE_DEFAULT = os.environ.get("FTBSYSID_BASE", "/work/base")
