@@ -12,6 +12,50 @@ from typing import Any, Iterable, Iterator, Mapping
 
 import numpy as np
 
+#: Threads of BLAS and LAPACK inside the toolkit's computations (environment variable
+#: ``FTBSYSID_BLAS_THREADS``; 0 leaves the libraries' own setting). One by default: the
+#: matrices here are small, and a multi-threaded OpenBLAS on a machine whose cores are
+#: busy (with the simulator, a second worker or other work) spins its threads against
+#: them, so that a 6 x 6 solve can take half a second.
+BLAS_THREADS_VARIABLE = "FTBSYSID_BLAS_THREADS"
+
+_BLAS_CONTROLLER: Any = None
+
+
+def blas_threads() -> int:
+    """The BLAS thread limit (:data:`BLAS_THREADS_VARIABLE`; 0: no limit)."""
+    try:
+        return max(0, int(os.environ.get(BLAS_THREADS_VARIABLE, "1")))
+    except ValueError:
+        return 1
+
+
+@contextmanager
+def blas_single_thread() -> Iterator[None]:
+    """Run the enclosed BLAS and LAPACK calls on :func:`blas_threads` threads (one by
+    default); a no-op when the limit is 0."""
+    global _BLAS_CONTROLLER
+    n = blas_threads()
+    if n == 0:
+        yield
+        return
+    from threadpoolctl import ThreadpoolController
+
+    if _BLAS_CONTROLLER is None:
+        _BLAS_CONTROLLER = ThreadpoolController()
+    with _BLAS_CONTROLLER.limit(limits=n, user_api="blas"):
+        yield
+
+
+def limit_worker_blas() -> None:
+    """Ask processes started from now on (local workers) for the same BLAS limit, through
+    the variables the BLAS libraries read when they load; a variable the user set wins."""
+    n = blas_threads()
+    if n:
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(var, str(n))
+
+
 #: The first bytes of every HDF5 file (at offset 0, 512, 1024, ... after a user block).
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 #: What marks an HTML report of this toolkit: every report has this title.

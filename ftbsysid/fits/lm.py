@@ -13,34 +13,18 @@ rule (Madsen, Nielsen and Tingleff, *Methods for non-linear least squares proble
 
 from __future__ import annotations
 
-from contextlib import contextmanager
-from typing import Any, Callable, Iterator
+from typing import Callable
 
 import numpy as np
 from scipy.linalg import qr_multiply
 from scipy.optimize import OptimizeResult
 
-__all__ = ["blas_single_thread", "levenberg_marquardt_qr"]
+from ftbsysid.util import blas_single_thread
 
-_CONTROLLER: Any = None
+__all__ = ["levenberg_marquardt_qr"]
+
 #: MINPACK's initial trust radius, in units of the scaled start's length.
 FACTOR = 100.0
-
-
-@contextmanager
-def blas_single_thread() -> Iterator[None]:
-    """Run the enclosed BLAS and LAPACK calls on one thread.
-
-    On two cores shared with the simulator or another process, a multi-threaded BLAS
-    spins its threads against them and is slower than one thread; the matrices of
-    these fits are small enough that one thread is never the bottleneck."""
-    global _CONTROLLER
-    from threadpoolctl import ThreadpoolController
-
-    if _CONTROLLER is None:
-        _CONTROLLER = ThreadpoolController()
-    with _CONTROLLER.limit(limits=1, user_api="blas"):
-        yield
 
 
 def _step_for_radius(sv: np.ndarray, c: np.ndarray, Vt: np.ndarray, delta: float,

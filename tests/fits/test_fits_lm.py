@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from ftbsysid.fits.lm import blas_single_thread, levenberg_marquardt_qr
+from ftbsysid.fits.lm import levenberg_marquardt_qr
+from ftbsysid.util import BLAS_THREADS_VARIABLE, blas_single_thread
 from nist_data import read_nist
 
 
@@ -88,12 +89,19 @@ def test_budget_and_gauss_newton_tolerance():
     assert loose.cost - full.cost < 1e-2
 
 
-def test_blas_single_thread_restores_the_limit():
+def test_blas_single_thread_restores_the_limit(monkeypatch):
+    """One BLAS thread inside (the default), the setting before it restored after; the
+    variable set to 0 leaves the libraries' own setting inside too."""
     from threadpoolctl import threadpool_info
 
+    monkeypatch.delenv(BLAS_THREADS_VARIABLE, raising=False)
     before = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
     with blas_single_thread():
         inside = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
     after = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
     assert all(n == 1 for n in inside)
     assert after == before
+    monkeypatch.setenv(BLAS_THREADS_VARIABLE, "0")
+    with blas_single_thread():
+        untouched = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+    assert untouched == before

@@ -18,7 +18,7 @@ from ftbsysid.fits.free.data import FreeRunData
 from ftbsysid.fits.free.problem import OutputErrorProblem, mode_arrays
 from ftbsysid.fits.free.solve import solve
 from ftbsysid.fits.free.starts import Bounds
-from ftbsysid.fits.lm import blas_single_thread
+from ftbsysid.util import blas_single_thread
 from ftbsysid.model import StaticTables
 
 #: Share of the region's (correlation) variance the region modes must carry, and at

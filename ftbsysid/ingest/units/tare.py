@@ -8,6 +8,8 @@ from typing import Any, Iterable
 import numpy as np
 from scipy.interpolate import LinearNDInterpolator
 
+from ftbsysid.util import blas_single_thread
+
 G0 = 9.80665  # [m/s^2], the value the contract uses
 
 
@@ -150,7 +152,8 @@ class Tare:
         if spread and len(self.phi) >= 3:
             try:
                 lin = LinearNDInterpolator(np.column_stack([self.phi, self.gamma]), self.loads)
-                out = lin(phi, gamma)
+                with blas_single_thread():  # its barycentric transforms: many tiny solves
+                    out = lin(phi, gamma)
             except Exception:  # degenerate (collinear) point sets: use the additive model
                 pass
         miss = np.isnan(out).any(axis=1)
