@@ -69,7 +69,7 @@ WITH_STATIC = {"n_free": 4, "step_repeats": 0, "step_cmu": []}
 
 MODES = ("true-tables", "estimated-tables", "identified")
 FAMILIES = ("default", "stress")
-PLAN_PRESETS = ("default", "tunnel-day", "free-only")
+PLAN_PRESETS = ("default", "tunnel-day", "tunnel-day-dense", "free-only")
 FIRST_SEED = 100
 
 
@@ -160,6 +160,7 @@ def _realisation(seed: int, mode: str, family: str | None, plan_preset: str | No
                 "z": err / e.stderr if e.stderr else math.nan,
                 "z_white": err / e.stderr_white if e.stderr_white else math.nan,
                 "crb": parts[n]["crb"], "white": parts[n]["white"], "tables": parts[n]["tables"],
+                "stderr_table": e.stderr_table,
             }
         return out
     except Exception as exc:  # a failed realisation is counted and reported, not fatal

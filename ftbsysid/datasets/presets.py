@@ -37,9 +37,21 @@ TUNNEL_DAY_PLAN: dict[str, object] = {
     "free_release_deg": [],
 }
 
+#: The tunnel day with dense off-axis holds over the free runs' envelope: every 5 deg
+#: in phi (+-55 deg, as far as the divergent runs roll) and gamma (+-30 deg, to the
+#: stops), with and without the free runs' blowing; the same free runs. Where the data
+#: are this good the free fit's sigma should not grow.
+TUNNEL_DAY_DENSE_PLAN: dict[str, object] = {
+    **TUNNEL_DAY_PLAN,
+    "grid_phi_deg": [float(x) for x in range(-55, 56, 5)],
+    "grid_gamma_deg": [float(x) for x in range(-30, 31, 5)],
+    "grid_cmu": [0.0, 0.01],
+}
+
 #: Named plans for ``{"plan": {"preset": NAME}}`` (the other plan fields apply on top).
 PLAN_PRESETS: dict[str, dict[str, object]] = {
     "default": {},
     "tunnel-day": TUNNEL_DAY_PLAN,
+    "tunnel-day-dense": TUNNEL_DAY_DENSE_PLAN,
     "free-only": FREE_ONLY_PLAN,
 }

@@ -13,12 +13,18 @@ evaluated at any points; the covariance includes the uncertainty of beta. Inputs
 scaled internally (by the data span per dimension) and outputs by the data scale.
 
 ``d = 0`` (no input dimension) is allowed: a weighted mean with nugget.
+
+Kernel ``"cross"`` (two inputs, data on two crossing lines, e.g. a phi sweep at gamma = 0
+and a gamma sweep at phi = 0): ``s2 (k_1 + k_2) + s2_cross t(x) t(x') k_12`` with ``k_j``
+one-dimensional Matern kernels (an additive surface, which the two lines pin) and an
+interaction that vanishes on both lines, ``t(x) = prod_j tanh((x_j - axes_j) / width_j)``,
+so the lines do not inform it and its uncertainty grows away from them.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
@@ -58,10 +64,49 @@ class Hyper:
     ls: tuple[float, ...]
     s2: float
     nugget: float
+    kind: str = "matern"
+    s2_cross: float = 0.0
+    axes: tuple[float, ...] = ()
+    width: tuple[float, ...] = ()
 
     def to_dict(self) -> dict[str, object]:
-        return {"length_scales": [float(v) for v in self.ls], "signal_var": float(self.s2),
-                "nugget": float(self.nugget)}
+        d: dict[str, object] = {"length_scales": [float(v) for v in self.ls], "signal_var": float(self.s2),
+                                "nugget": float(self.nugget)}
+        if self.kind != "matern":
+            d.update(kind=self.kind, cross_var=float(self.s2_cross), axes=[float(v) for v in self.axes],
+                     cross_width=[float(v) for v in self.width])
+        return d
+
+    def scaled(self, center: np.ndarray, span: np.ndarray, ys: float) -> "Hyper":
+        """The same hyperparameters for inputs ``(x - center) / span`` and outputs / ``ys``."""
+        return Hyper(tuple(np.asarray(self.ls) / span) if self.ls else (), self.s2 / ys**2, self.nugget / ys**2, self.kind,
+                     self.s2_cross / ys**2, tuple((np.asarray(self.axes) - center) / span) if self.axes else (),
+                     tuple(np.asarray(self.width) / span) if self.width else ())
+
+
+def cross_factor(X: np.ndarray, axes: Sequence[float], width: Sequence[float]) -> np.ndarray:
+    """``prod_j tanh((x_j - axes_j) / width_j)``: zero on each line x_j = axes_j [-]."""
+    return np.prod(np.tanh((X - np.asarray(axes, float)) / np.asarray(width, float)), axis=1)
+
+
+def kernel(X1: np.ndarray, X2: np.ndarray, hyper: Hyper) -> np.ndarray:
+    """The prior covariance of ``hyper``'s kind between the rows of X1 and X2."""
+    ls = np.asarray(hyper.ls, float)
+    if hyper.kind != "cross":
+        return matern52(X1, X2, ls, hyper.s2)
+    K = sum(matern52(X1[:, j:j + 1], X2[:, j:j + 1], ls[j:j + 1], hyper.s2) for j in range(X1.shape[1]))
+    t1 = cross_factor(X1, hyper.axes, hyper.width)
+    t2 = cross_factor(X2, hyper.axes, hyper.width)
+    return K + hyper.s2_cross * np.outer(t1, t2) * matern52(X1, X2, ls, 1.0)
+
+
+def prior_variance(X: np.ndarray, hyper: Hyper) -> np.ndarray:
+    """Diagonal of :func:`kernel` at the rows of X."""
+    if X.shape[1] == 0:
+        return np.zeros(X.shape[0])
+    if hyper.kind != "cross":
+        return np.full(X.shape[0], hyper.s2)
+    return X.shape[1] * hyper.s2 + hyper.s2_cross * cross_factor(X, hyper.axes, hyper.width) ** 2
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,8 +132,7 @@ class GP:
         return np.hstack([np.ones((Z.shape[0], 1)), Z])
 
     def kern(self, X1: np.ndarray, X2: np.ndarray) -> np.ndarray:
-        return matern52(np.asarray(X1, float), np.asarray(X2, float),
-                        np.asarray(self.hyper.ls, float), self.hyper.s2)
+        return kernel(np.asarray(X1, float), np.asarray(X2, float), self.hyper)
 
     def _fact(self) -> dict:
         c = self._cache
@@ -136,7 +180,7 @@ class GP:
             cov = self.kern(Xs, Xs) - Ks.T @ V + RA @ R.T
             cov = 0.5 * (cov + cov.T)
             return mu, cov
-        var = self.hyper.s2 * (self.d > 0) - np.einsum("nm,nm->m", Ks, V) + np.einsum("mp,mp->m", RA, R)
+        var = prior_variance(Xs, self.hyper) - np.einsum("nm,nm->m", Ks, V) + np.einsum("mp,mp->m", RA, R)
         return mu, np.maximum(var, 0.0)
 
     def joint_cov(self, X1: np.ndarray, X2: np.ndarray) -> np.ndarray:
@@ -171,13 +215,18 @@ def _as2d(Xs: np.ndarray, d: int) -> np.ndarray:
 
 
 def _reml(theta: np.ndarray, Z: np.ndarray, y: np.ndarray, noise: np.ndarray,
-          H: np.ndarray, d: int) -> float:
-    """Negative restricted log marginal likelihood (scaled units)."""
+          H: np.ndarray, d: int, shape: Hyper | None = None) -> float:
+    """Negative restricted log marginal likelihood (scaled units; ``shape`` gives the
+    kernel kind and its fixed parts)."""
     ls = np.exp(theta[:d])
     s2 = math.exp(theta[d]) if d > 0 else 0.0
     nug = math.exp(theta[-1])
     n, p = H.shape
-    K = matern52(Z, Z, ls, s2) + np.diag(noise + nug)
+    if shape is not None and shape.kind != "matern":
+        Kf = kernel(Z, Z, Hyper(tuple(ls), s2, nug, shape.kind, shape.s2_cross, shape.axes, shape.width))
+    else:
+        Kf = matern52(Z, Z, ls, s2)
+    K = Kf + np.diag(noise + nug)
     K[np.diag_indices(n)] += _JITTER * max(float(np.mean(np.diag(K))), 1e-300)
     try:
         L = np.linalg.cholesky(K)
@@ -210,7 +259,7 @@ def _scales(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float
 
 def fit_gp(X: np.ndarray, y: np.ndarray, noise: np.ndarray, *,
            ls_bounds: Sequence[tuple[float, float]] | None = None,
-           fixed: Hyper | None = None) -> GP:
+           fixed: Hyper | None = None, shape: Hyper | None = None) -> GP:
     """Fit the hyperparameters by REML (several starts, L-BFGS-B) and condition.
 
     Parameters
@@ -226,6 +275,9 @@ def fit_gp(X: np.ndarray, y: np.ndarray, noise: np.ndarray, *,
         (span / 50, 20 span).
     fixed : Hyper, optional
         Use these hyperparameters instead of fitting.
+    shape : Hyper, optional
+        The kernel kind and its parts that are not fitted (``s2_cross``, ``axes``,
+        ``width``, physical units); its length scales, ``s2`` and nugget are ignored.
 
     Returns
     -------
@@ -261,10 +313,11 @@ def fit_gp(X: np.ndarray, y: np.ndarray, noise: np.ndarray, *,
         starts.append(np.array(th))
         if d == 0:  # without length scales the starts coincide
             break
+    sshape = shape.scaled(center, span, ys) if shape is not None else None
     best = None
     for th0 in starts:
         try:
-            r = minimize(_reml, th0, args=(Z, yz, nz, H, d), method="L-BFGS-B", bounds=bounds,
+            r = minimize(_reml, th0, args=(Z, yz, nz, H, d, sshape), method="L-BFGS-B", bounds=bounds,
                          options={"maxiter": 200})
         except (ValueError, np.linalg.LinAlgError):
             continue
@@ -274,6 +327,8 @@ def fit_gp(X: np.ndarray, y: np.ndarray, noise: np.ndarray, *,
     hyper = Hyper(ls=tuple(float(v) for v in np.exp(th[:d]) * span),
                   s2=float(math.exp(th[d]) * ys**2) if d > 0 else 0.0,
                   nugget=float(math.exp(th[-1]) * ys**2))
+    if shape is not None and shape.kind != "matern":
+        hyper = replace(hyper, kind=shape.kind, s2_cross=shape.s2_cross, axes=shape.axes, width=shape.width)
     nll = float(best.fun) if best is not None else float("nan")
     return GP(X, y, noise, hyper, center, span, neg_log_lik=nll)
 

@@ -8,7 +8,7 @@ returns a :class:`FitResult`. Its :meth:`FitResult.to_dict` is the ``--json`` do
     {
       "schema": "ftbsysid.fit/1",
       "kind": "step" | "free" | "static" | ...,
-      "parameters": {name: {"value", "stderr", "unit", ["stderr_bootstrap"], ["stderr_white"],
+      "parameters": {name: {"value", "stderr", "unit", ["stderr_bootstrap"], ["stderr_white"], ["stderr_table"],
                             ["fixed"], ["note"]}},
       "correlation": {"names": [...], "matrix": [[...]]},
       "fit": {"cost", "rms": {channel: value}, "iterations", "converged", "status",
@@ -62,6 +62,9 @@ class Estimate:
         Bootstrap over runs, a second opinion [unit].
     stderr_white : float or None
         The uncorrected Cramer-Rao bound (white residuals assumed) [unit].
+    stderr_table : float or None
+        The static table's share of ``stderr``: the square root of the variance the
+        table's uncertainty adds (refined and propagated modes) [unit].
     fixed : bool
         Held at its value, not estimated.
     note : str
@@ -75,6 +78,7 @@ class Estimate:
     stderr_white: float | None = None
     fixed: bool = False
     note: str = ""
+    stderr_table: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {"value": _f(self.value), "stderr": _f(self.stderr), "unit": self.unit}
@@ -82,6 +86,8 @@ class Estimate:
             d["stderr_bootstrap"] = _f(self.stderr_bootstrap)
         if self.stderr_white is not None:
             d["stderr_white"] = _f(self.stderr_white)
+        if self.stderr_table is not None:
+            d["stderr_table"] = _f(self.stderr_table)
         if self.fixed:
             d["fixed"] = True
         if self.note:
@@ -97,7 +103,7 @@ class Estimate:
         return cls(
             value=float(d["value"]), stderr=g("stderr"), unit=str(d.get("unit", "")),
             stderr_bootstrap=g("stderr_bootstrap"), stderr_white=g("stderr_white"),
-            fixed=bool(d.get("fixed", False)), note=str(d.get("note", "")),
+            fixed=bool(d.get("fixed", False)), note=str(d.get("note", "")), stderr_table=g("stderr_table"),
         )
 
     @property

@@ -32,6 +32,9 @@ class Uncertainty:
         The globals' coloured bound, white bound and propagated table part [SI^2].
     cov : ndarray
         Their total, ``cov_crb + cov_tab`` [SI^2].
+    var_table : ndarray
+        Variance of each global the table adds [SI^2]: the propagated part plus what the
+        refined modes add to the bound (``cov_crb`` less the bound with them held).
     sig : ndarray
         Sigma of each global parameter [SI].
     k_prop : list of int
@@ -51,6 +54,20 @@ class Uncertainty:
     k_prop: list[int]
     A_glob: np.ndarray
     resid: np.ndarray
+    var_table: np.ndarray | None = None
+
+
+def refined_table_variance(crb: CramerRao, sens_w: Sequence[np.ndarray], res_w: Sequence[np.ndarray],
+                           prior: np.ndarray, prob: OutputErrorProblem) -> np.ndarray:
+    """Variance of each global the refined table modes add: the coloured bound over all
+    unknowns less the one with the modes held at their fit [SI^2]."""
+    g = np.arange(prob.n_g)
+    if not prob.n_z:
+        return np.zeros(prob.n_g)
+    keep = np.r_[0:prob.i_z, prob.i_z + prob.n_z:prob.n_x]
+    held = cramer_rao([s[:, :, keep] for s in sens_w], res_w, np.ones(prob.no),
+                      prior_information=prior[np.ix_(keep, keep)] if prob.n_s else None)
+    return np.clip(np.diag(crb.cov)[g] - np.diag(held.cov)[g], 0.0, None)
 
 
 def fit_uncertainty(prob: OutputErrorProblem, x: np.ndarray, steps: np.ndarray, n_modes: int,
@@ -97,8 +114,9 @@ def fit_uncertainty(prob: OutputErrorProblem, x: np.ndarray, steps: np.ndarray, 
         A_glob = A[g, :]
     cov = cov_crb + cov_tab
     sig = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    var_table = refined_table_variance(crb, sens_w, res_w, prior, prob) + np.diag(cov_tab)
     return Uncertainty(crb=crb, cov_crb=cov_crb, cov_white=cov_white, cov_tab=cov_tab, cov=cov, sig=sig,
-                       k_prop=k_prop, A_glob=A_glob, resid=resid)
+                       k_prop=k_prop, A_glob=A_glob, resid=resid, var_table=var_table)
 
 
 def bootstrap_sd(prob: OutputErrorProblem, x: np.ndarray, bounds: Bounds, outputs: Sequence[str], n_boot: int,

@@ -34,6 +34,7 @@ from ftbsysid.fits.free.starts import (
     initial_vector,
     start_points,
 )
+from ftbsysid.fits.free.support import support_warnings
 from ftbsysid.fits.free.tables import fitted_tables, refit_informed, select_modes
 from ftbsysid.fits.result import Estimate, FitInfo, FitResult, Provenance, ResultView
 from ftbsysid.model import ModelParams, StaticTables
@@ -305,6 +306,7 @@ class FreeFit:
         shifts = prob.clock_shifts(x)
         shift_sd = np.sqrt(np.clip(np.diag(unc.crb.cov)[prob.i_s: prob.i_s + prob.n_s], 0.0, None))
         warns += diag.clock_warnings(data, shifts, shift_sd, prob.n_s)
+        warns += support_warnings(static, data, names, unc.sig, unc.var_table)
         res = FitResult(
             kind="free", parameters=_estimates(names, x, unc, boot_sd, fitted), correlation_names=names,
             correlation=corr,
@@ -354,7 +356,9 @@ class FreeFit:
             "lag_cutoff": list(unc.crb.max_lag),
             "sigma_parts": {n: {"crb": float(math.sqrt(max(unc.cov_crb[j, j], 0))),
                                 "white": float(math.sqrt(max(unc.cov_white[j, j], 0))),
-                                "tables": float(math.sqrt(max(unc.cov_tab[j, j], 0)))} for j, n in enumerate(names)},
+                                "tables": float(math.sqrt(max(unc.cov_tab[j, j], 0))),
+                                "table_total": float(math.sqrt(unc.var_table[j])) if unc.var_table is not None
+                                else None} for j, n in enumerate(names)},
             "per_run": [
                 {"run_id": d.run_id, "file": d.path, "t_release": d.t0, "n_samples": int(d.t.size),
                  "phi0": float(ic[r, 0]), "gamma0": float(ic[r, 1]), "phi_d0": float(ic[r, 2]),
@@ -376,7 +380,8 @@ def _estimates(names: Sequence[str], x: np.ndarray, unc: Uncertainty, boot_sd: n
     for j, n in enumerate(names):
         params[n] = Estimate(value=float(x[j]), stderr=float(unc.sig[j]), unit=UNITS.get(n, ""),
                              stderr_white=float(math.sqrt(max(unc.cov_white[j, j], 0.0))),
-                             stderr_bootstrap=None if boot_sd is None else float(boot_sd[j]))
+                             stderr_bootstrap=None if boot_sd is None else float(boot_sd[j]),
+                             stderr_table=None if unc.var_table is None else float(math.sqrt(unc.var_table[j])))
     for n in ("tau_l", "tau_n", "C_F", "D_F"):
         if n not in params:
             params[n] = Estimate(value=float(getattr(fitted, n)), unit=UNITS.get(n, ""), fixed=True)

@@ -41,9 +41,10 @@ LIS_FTOL = 1e-9
 def select_modes(static: Any, data: Sequence[FreeRunData], refine_static: bool) -> tuple[tuple[Any, ...], int | None]:
     """The table modes of a fit and how many of them lead.
 
-    Without blowing and with a database that has region modes: modes over the nodes
-    these runs visit, the ``REFINE_PER_CHANNEL`` leading ones of each channel first;
-    otherwise the database's modes that act on these runs (:func:`relevant_modes`).
+    With a database that has region modes: modes over the nodes these runs visit, at
+    every blowing level they use (jointly with the no-blowing slice), the
+    ``REFINE_PER_CHANNEL`` leading ones of each channel first; otherwise the database's
+    modes that act on these runs (:func:`relevant_modes`).
 
     Parameters
     ----------
@@ -59,12 +60,17 @@ def select_modes(static: Any, data: Sequence[FreeRunData], refine_static: bool) 
         Number of leading region modes; None without region modes.
     """
     no_blowing = all(np.all(np.abs(d.cmu) < 1e-6) for d in data)
-    if refine_static and no_blowing and hasattr(static, "region_modes"):
-        modes = static.region_modes(
-            np.concatenate([d.eq.get("phi", d.y[:, 0]) for d in data]),
-            np.concatenate([d.eq.get("gamma", d.y[:, 1]) for d in data]),
-            frac=REGION_FRACTION, max_modes=REGION_MAX_MODES)
-        return lead_and_tail(modes, REFINE_PER_CHANNEL)
+    blown_ok = no_blowing or bool(getattr(static, "surfaces", None))
+    if refine_static and blown_ok and hasattr(static, "region_modes"):
+        phi = np.concatenate([d.eq.get("phi", d.y[:, 0]) for d in data])
+        gamma = np.concatenate([d.eq.get("gamma", d.y[:, 1]) for d in data])
+        cmu = None if no_blowing else np.concatenate([np.broadcast_to(d.cmu, d.t.shape) for d in data])
+        try:
+            modes = static.region_modes(phi, gamma, cmu, frac=REGION_FRACTION, max_modes=REGION_MAX_MODES)
+        except ValueError:
+            modes = ()
+        if modes:
+            return lead_and_tail(modes, REFINE_PER_CHANNEL)
     return relevant_modes(getattr(static, "modes", ()) or (), data), None
 
 

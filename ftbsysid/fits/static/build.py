@@ -15,6 +15,7 @@ from ftbsysid.fits.static.gains import blowing_gains
 from ftbsysid.fits.static.geometry import default_axis
 from ftbsysid.fits.static.holds import HoldArrays, cluster_levels, collect_holds
 from ftbsysid.fits.static.modes import node_posterior
+from ftbsysid.fits.static.region import LevelSurface
 from ftbsysid.fits.static.surfaces import Level, fit_increments, fit_zero_surface, make_levels
 
 
@@ -133,5 +134,7 @@ def build_static_database(
                         blowing=blow, hyperparameters=hyper_out, warnings=tuple(warn),
                         C_mu0=C_mu0, amplitude=amplitude,
                         gp0={c: zero.gps[c] for c in CHANNELS}, gp0_dims=tuple(zero.dims),
-                        holdout=holdout)
+                        holdout=holdout,
+                        surfaces={lv.k: LevelSurface(lv.k, lv.cmu, tuple(lv.dims), h.X[lv.idx], dict(lv.gps))
+                                  for lv in levels if lv.k != k0})
     return _mark_coverage(db)

@@ -17,6 +17,8 @@ WINDOW = 12.0 * DEG            # local-regression half-window about the equilibr
 COVER_TOL_DEG = 1.0            # distance from the holds' hull still "covered" [deg]
 LS_MIN = 1.5 * DEG             # shortest GP length scale [rad]
 LS_MAX_SPAN = 1.0              # longest length scale, as a fraction of the holds' span
+CROSS_REL = 0.2                # prior rms of a blowing increment's change off its sweeps, relative [-]
+CROSS_WIDTH = 15.0 * DEG       # distance from a sweep over which that change grows to full size [rad]
 
 
 class StaticFitError(ValueError):

@@ -17,6 +17,7 @@ from ftbsysid.fits.static.common import CHANNELS, COVER_TOL_DEG, DEG, cmu_tol
 from ftbsysid.fits.static.crossval import HoldOutCheck
 from ftbsysid.fits.static.geometry import hull_distance, hull_vertices
 from ftbsysid.fits.static.modes import TableMode
+from ftbsysid.fits.static.region import LevelSurface, node_span, region_level_modes
 from ftbsysid.model.tables import StaticTables
 
 
@@ -59,6 +60,13 @@ class StaticDatabase(ResultView):
     hyperparameters : dict
         ``{level cmu (str): {channel: Hyper dict}}``.
     warnings : tuple of str
+    gp0 : dict
+        Channel -> the no-blowing GP (over ``gp0_dims``).
+    holdout : dict
+        Grouping -> held-out check of the surfaces.
+    surfaces : dict
+        Blown level index -> its increment GPs (:class:`LevelSurface`), for the region
+        modes of blown runs.
     """
 
     tables: StaticTables
@@ -76,48 +84,52 @@ class StaticDatabase(ResultView):
     gp0: Mapping[str, Any] = field(default_factory=dict)
     gp0_dims: tuple[int, ...] = (0, 1)
     holdout: Mapping[str, HoldOutCheck] = field(default_factory=dict)
+    surfaces: Mapping[int, LevelSurface] = field(default_factory=dict)
 
     # -- perturbation ------------------------------------------------------------------
-    def region_modes(self, phi: Any, gamma: Any, *, margin: int = 2, frac: float = 0.999,
+    def region_modes(self, phi: Any, gamma: Any, cmu: Any = None, *, margin: int = 2, frac: float = 0.999,
                      max_modes: int = 30) -> tuple[TableMode, ...]:
-        """Modes of the no-blowing table restricted to the region a set of runs visits.
+        """Modes of the table restricted to the region a set of runs visits.
 
         The global modes are truncated over the whole grid; a free fit only sees the
         nodes around the attitudes its runs pass through (plus ``margin`` nodes each
-        side, which the interpolation's slopes reach). The no-blowing GP's posterior
-        covariance over those nodes is decomposed afresh, keeping modes up to ``frac``
-        of its (correlation) trace, at most ``max_modes`` per channel. The modes change
-        the cmu = 0 slice only: use them for runs without blowing.
+        side, which the interpolation's slopes reach). The posterior covariance over
+        those nodes is decomposed afresh, keeping modes up to ``frac`` of its
+        (correlation) trace, at most ``max_modes`` per channel. Without blowing the
+        modes change the cmu = 0 slice only; with the samples' ``cmu`` they change, in
+        one joint posterior, the no-blowing slice over all samples' region and each
+        blown level's slice over the region of its own samples.
 
         Parameters
         ----------
         phi, gamma : array_like
             Attitudes visited [rad].
+        cmu : array_like, optional
+            C_mu of each sample [-] (default: no blowing).
+
+        Raises
+        ------
+        ValueError
+            A sample's C_mu is no blowing level of the database, or the database has no
+            surfaces for it (one read from a file of an older version).
         """
         if not self.gp0:
             return tuple(m for m in self.modes if m.level == 0.0)
         tb = self.tables
         phi = np.asarray(phi, float)
         gamma = np.asarray(gamma, float)
-
-        def span(ax: np.ndarray, x: np.ndarray) -> np.ndarray:
-            i0 = max(int(np.searchsorted(ax, x.min())) - 1 - margin, 0)
-            i1 = min(int(np.searchsorted(ax, x.max())) + margin, ax.size - 1)
-            return np.arange(i0, i1 + 1)
-
-        ip, ig = span(tb.phi, phi), span(tb.gamma, gamma)
-        PP, GG = np.meshgrid(tb.phi[ip], tb.gamma[ig], indexing="ij")
-        X = np.column_stack([PP.ravel(), GG.ravel()])[:, list(self.gp0_dims)]
         k0 = int(np.flatnonzero(tb.cmu == 0.0)[0])
-        out = []
-        for c in CHANNELS:
-            _, S = self.gp0[c].predict(X, full_cov=True)
-            U, lam = modes_from_cov(S, frac, max_modes)
-            for j in range(U.shape[1]):
-                d = np.zeros(tb.M_phi.shape)
-                d[np.ix_(ip, ig, [k0])] = U[:, j].reshape(ip.size, ig.size, 1)
-                out.append(TableMode(c, 0.0, d, float(lam[j])))
-        return tuple(out)
+        boxes = {k0: (node_span(tb.phi, phi, margin), node_span(tb.gamma, gamma, margin))}
+        cmu = np.zeros_like(phi) if cmu is None else np.broadcast_to(np.asarray(cmu, float), phi.shape)
+        for cu in np.unique(cmu):
+            k = int(np.argmin(np.abs(tb.cmu - cu)))
+            if k == k0 and abs(cu) <= cmu_tol(0.0):
+                continue
+            if abs(tb.cmu[k] - cu) > cmu_tol(tb.cmu[k]) or k not in self.surfaces:
+                raise ValueError(f"C_mu {cu:.4g}: no blowing level of the database with its surfaces")
+            m = cmu == cu
+            boxes[k] = (node_span(tb.phi, phi[m], margin), node_span(tb.gamma, gamma[m], margin))
+        return region_level_modes(tb, self.gp0, self.gp0_dims, k0, self.surfaces, boxes, frac, max_modes)
 
     @cached_property
     def _stacks(self) -> tuple[np.ndarray, np.ndarray]:

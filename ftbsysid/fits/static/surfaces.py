@@ -6,6 +6,11 @@ sweep at gamma = 0 only) ``F_c`` does not depend on it and ``M(c)`` takes that v
 dependence from ``M0``. Levels with fewer than ``N_OWN_HYPER`` holds borrow length scales
 and nugget from the nearest level with its own fit (too few holds cannot fix them) and
 scale its signal variance with their rms increment.
+
+A level whose holds lie on two crossing lines (a phi sweep and a gamma sweep) fits the
+``"cross"`` kernel of :mod:`ftbsysid.fits.gp`: the increment is additive in phi and gamma
+where the sweeps pin it, and may differ from that off both lines by ``CROSS_REL`` of its
+rms (an interaction no sweep sees, so its uncertainty grows away from them).
 """
 
 from __future__ import annotations
@@ -15,7 +20,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ftbsysid.fits.gp import GP, Hyper, fit_gp
-from ftbsysid.fits.static.common import CHANNELS, DEG, LS_MAX_SPAN, LS_MIN, N_OWN_HYPER
+from ftbsysid.fits.static.common import (
+    CHANNELS,
+    CROSS_REL,
+    CROSS_WIDTH,
+    DEG,
+    DIM_SPAN,
+    LS_MAX_SPAN,
+    LS_MIN,
+    N_OWN_HYPER,
+)
 from ftbsysid.fits.static.holds import HoldArrays, spanned_dims
 
 
@@ -87,6 +101,28 @@ def borrow_hyper(lv: Level, donor: Level | None, zero: Level, c: str, y: np.ndar
     return Hyper(tuple(ls), float(s2) if lv.dims else 0.0, g.hyper.nugget)
 
 
+def cross_shape(X: np.ndarray, y: np.ndarray) -> Hyper | None:
+    """The ``"cross"`` kernel's fixed parts for holds ``X`` [rad] on two crossing lines.
+
+    Returns None unless both variables vary and nine in ten holds lie on the line of the
+    most frequent phi or of the most frequent gamma. The interaction's variance is
+    ``CROSS_REL**2`` times the mean square of the increments ``y`` [N^2 m^2].
+    """
+    if X.ndim != 2 or X.shape[1] != 2 or len(y) < 4:
+        return None
+    tol = 0.5 * DIM_SPAN
+    axes = []
+    for j in (0, 1):
+        v, n = np.unique(np.round(X[:, j] / tol), return_counts=True)
+        axes.append(float(np.median(X[np.round(X[:, j] / tol) == v[np.argmax(n)], j])))
+    on = (np.abs(X[:, 0] - axes[0]) < tol) | (np.abs(X[:, 1] - axes[1]) < tol)
+    spans = np.ptp(X, axis=0)
+    if np.mean(on) < 0.9 or np.any(spans < DIM_SPAN):
+        return None
+    return Hyper((), 0.0, 0.0, "cross", float(CROSS_REL**2 * np.mean(y**2)), tuple(axes),
+                 (CROSS_WIDTH, CROSS_WIDTH))
+
+
 def fit_zero_surface(zero: Level, h: HoldArrays) -> None:
     """Fit the no-blowing GP of each channel to the no-blowing holds (into ``zero.gps``)."""
     zi = zero.idx
@@ -111,8 +147,9 @@ def fit_increments(levels: list[Level], zero: Level, h: HoldArrays) -> None:
             incr[c][lv.k] = h.y[c][lv.idx] - mu0_h[c][lv.idx]
     for lv in own:
         for c in CHANNELS:
-            lv.gps[c] = fit_gp(h.X[lv.idx][:, list(lv.dims)], incr[c][lv.k], h.se[c][lv.idx] ** 2,
-                               ls_bounds=ls_bounds(h.X, lv.dims, lv.idx))
+            Xl = h.X[lv.idx][:, list(lv.dims)]
+            lv.gps[c] = fit_gp(Xl, incr[c][lv.k], h.se[c][lv.idx] ** 2,
+                               ls_bounds=ls_bounds(h.X, lv.dims, lv.idx), shape=cross_shape(Xl, incr[c][lv.k]))
     own_k = {lv.k for lv in own}
     for lv in blown:
         if lv.k in own_k:
