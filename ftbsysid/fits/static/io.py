@@ -16,6 +16,7 @@ from ftbsysid.fits.result import jsonable
 from ftbsysid.fits.static.common import CHANNELS, StaticFitError
 from ftbsysid.fits.static.database import StaticDatabase
 from ftbsysid.fits.static.modes import TableMode
+from ftbsysid.fits.static.region import LevelSurface
 from ftbsysid.model.tables import StaticTables
 
 
@@ -38,12 +39,15 @@ def save_static_database(db: StaticDatabase, path: str | os.PathLike[str]) -> Pa
         g = f.create_group("gp0")
         g.attrs["dims"] = np.array(db.gp0_dims, int)
         for c, gp in db.gp0.items():
-            gc = g.create_group(c)
-            for k in ("X", "y", "noise", "center", "span"):
-                gc.create_dataset(k, data=np.asarray(getattr(gp, k), float))
-            gc.attrs["ls"] = np.asarray(gp.hyper.ls, float)
-            gc.attrs["s2"] = float(gp.hyper.s2)
-            gc.attrs["nugget"] = float(gp.hyper.nugget)
+            _write_gp(g.create_group(c), gp)
+        sg = f.create_group("surfaces")
+        for k, srf in db.surfaces.items():
+            gk = sg.create_group(str(k))
+            gk.attrs["cmu"] = float(srf.cmu)
+            gk.attrs["dims"] = np.array(srf.dims, int)
+            gk.create_dataset("X", data=np.asarray(srf.X, float))
+            for c, gp in srf.gps.items():
+                _write_gp(gk.create_group(c), gp)
         s = f.create_group("node_std")
         for c in CHANNELS:
             s.create_dataset(c, data=db.node_std[c])
@@ -62,6 +66,43 @@ def save_static_database(db: StaticDatabase, path: str | os.PathLike[str]) -> Pa
             "warnings": list(db.warnings), "C_mu0": db.C_mu0,
             "amplitude": db.amplitude}), allow_nan=False)
     return p
+
+
+def _write_gp(gc: Any, gp: GP) -> None:
+    """One GP's data and hyperparameters into the HDF5 group ``gc``."""
+    for k in ("X", "y", "noise", "center", "span"):
+        gc.create_dataset(k, data=np.asarray(getattr(gp, k), float))
+    h = gp.hyper
+    gc.attrs["ls"] = np.asarray(h.ls, float)
+    gc.attrs["s2"] = float(h.s2)
+    gc.attrs["nugget"] = float(h.nugget)
+    if h.kind != "matern":
+        gc.attrs["kind"] = h.kind
+        gc.attrs["s2_cross"] = float(h.s2_cross)
+        gc.attrs["axes"] = np.asarray(h.axes, float)
+        gc.attrs["width"] = np.asarray(h.width, float)
+
+
+def _read_gp(gc: Any, n_dims: int) -> GP:
+    """The GP :func:`_write_gp` wrote."""
+    a = gc.attrs
+    kind = str(a.get("kind", "matern"))
+    extra = ((kind, float(a["s2_cross"]), tuple(float(v) for v in a["axes"]), tuple(float(v) for v in a["width"]))
+             if kind != "matern" else ())
+    hyp = Hyper(tuple(float(v) for v in a["ls"]), float(a["s2"]), float(a["nugget"]), *extra)
+    X = gc["X"][()]
+    return GP(X.reshape(X.shape[0], n_dims), gc["y"][()], gc["noise"][()], hyp, gc["center"][()], gc["span"][()])
+
+
+def _read_surfaces(f: Any) -> dict[int, LevelSurface]:
+    """The blown levels' increment GPs (none in files of older versions)."""
+    out: dict[int, LevelSurface] = {}
+    for key in f.get("surfaces", {}):
+        gk = f["surfaces"][key]
+        dims = tuple(int(v) for v in gk.attrs["dims"])
+        gps = {c: _read_gp(gk[c], len(dims)) for c in CHANNELS if c in gk}
+        out[int(key)] = LevelSurface(int(key), float(gk.attrs["cmu"]), dims, gk["X"][()], gps)
+    return out
 
 
 def _nan_none(v: Any) -> Any:
@@ -93,12 +134,8 @@ def load_static_database(path: str | os.PathLike[str]) -> StaticDatabase:
         if "gp0" in f:
             dims = tuple(int(v) for v in f["gp0"].attrs["dims"])
             for c in f["gp0"]:
-                gc = f["gp0"][c]
-                hyp = Hyper(tuple(float(v) for v in gc.attrs["ls"]), float(gc.attrs["s2"]),
-                            float(gc.attrs["nugget"]))
-                X = gc["X"][()]
-                gp0[c] = GP(X.reshape(X.shape[0], len(dims)), gc["y"][()], gc["noise"][()], hyp,
-                            gc["center"][()], gc["span"][()])
+                gp0[c] = _read_gp(f["gp0"][c], len(dims))
+        surfaces = _read_surfaces(f)
         cols = json.loads(f["holds"].attrs["columns"])
         data = {}
         for c in cols:
@@ -116,4 +153,4 @@ def load_static_database(path: str | os.PathLike[str]) -> StaticDatabase:
                           blowing=_nan_none(summ["blowing"]),
                           hyperparameters=summ["hyperparameters"],
                           warnings=tuple(summ["warnings"]), C_mu0=float(summ["C_mu0"]),
-                          amplitude=float(summ["amplitude"]), gp0=gp0, gp0_dims=dims)
+                          amplitude=float(summ["amplitude"]), gp0=gp0, gp0_dims=dims, surfaces=surfaces)
