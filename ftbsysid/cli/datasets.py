@@ -20,7 +20,7 @@ def datasets_make(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
     effects: Optional[str] = typer.Option(None, "--effects", help="Unmodelled effects in the truth: NAME[=VALUE],... An effect of the registry (ftbsysid.model.effects.EFFECTS, e.g. blowing_dead_time, coulomb_friction_roll) at its typical value, VALUE replacing its magnitude; or an Effects field, e.g. T_d=0.01."),
     family: Optional[str] = typer.Option(None, "--family", help="Family of static truths: default (polynomials with one kink) or stress (saturating, asymmetric, coupled shapes and attitude-dependent blowing, drawn from the seed)."),
-    plan_preset: Optional[str] = typer.Option(None, "--plan-preset", help="Run plan to start from: default, tunnel-day (sweeps on the axes, a sparse unblown off-axis grid, six free runs to the gamma stop, one blowing) or free-only."),
+    plan_preset: Optional[str] = typer.Option(None, "--plan-preset", help="Run plan to start from: default, tunnel-day (sweeps on the axes, a sparse unblown off-axis grid, six free runs to the gamma stop, one blowing), tunnel-day-dense (the same with off-axis holds every 5 deg) or free-only."),
     visibility: Optional[float] = typer.Option(None, "--visibility", help="Size the one effect of --effects so that its signature is this many times the noise (rms, in the channel where it acts most)."),
 ) -> None:
     """Write a synthetic campaign (wind_off, static, step and free runs) and its truth."""

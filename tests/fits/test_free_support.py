@@ -4,6 +4,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from ftbsysid.fits.free.support import SUPPORT_DEG, hold_distance, suggested_holds, support_warnings
 
@@ -58,3 +59,36 @@ def test_silent_where_a_dense_grid_covers_the_runs():
 def test_suggested_holds_are_the_most_visited_raster_points():
     s = suggested_holds(np.radians([21.0, 19.0, 20.5, 5.0]), np.radians([24.0, 26.0, 25.0, 5.0]), np.zeros(4))
     assert s.startswith("(phi, gamma) = (+20, +25) deg at C_mu 0")
+
+
+@pytest.mark.slow
+def test_stress_day_with_a_blown_free_run_is_covered_and_warned(tmp_path):
+    """Seed 103 of the stress tunnel-day campaigns: with the database's global modes the
+    fit put C_pd 11 and tau_phi 13 sigma off; with the region modes at both levels all
+    eight are covered, the table carries part of every sigma, and the free runs' far
+    excursions are named."""
+    import warnings
+
+    import ftbsysid
+    from ftbsysid.datasets import CampaignSpec, make_campaign
+    from ftbsysid.datasets.presets import OFF_PAPER_MODEL
+    from ftbsysid.fits.free import FreeFit
+    from ftbsysid.fits.static import build_static_database
+    from ftbsysid.fits.step import StepFit
+    from ftbsysid.model.params import FREE_FIT_NAMES
+
+    spec = CampaignSpec().updated({"model": OFF_PAPER_MODEL}).chosen(family="stress", plan_preset="tunnel-day")
+    make_campaign(tmp_path / "c", seed=103, spec=spec, truth_series=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        camp = ftbsysid.load_campaign(tmp_path / "c")
+        db = build_static_database(camp)
+        lags = StepFit().fit(camp.step)
+        res = FreeFit(divergence=False).fit(camp, db, blowing=lags)
+    assert any(np.all(r.free_segment()["cmu"].to_numpy(float) > 0.005) for r in camp.free)
+    P = res.result.parameters
+    for n in FREE_FIT_NAMES:
+        z = (P[n].value - OFF_PAPER_MODEL[n]) / P[n].stderr
+        assert abs(z) < 3.0, (n, z)
+        assert 0.05 * P[n].stderr < P[n].stderr_table <= P[n].stderr, n
+    assert any(w.startswith("free runs spend") and "C_mu = 0, 0.01" in w for w in res.result.fit.warnings)
