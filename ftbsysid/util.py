@@ -14,12 +14,10 @@ import numpy as np
 
 #: Threads of BLAS and LAPACK inside the toolkit's computations (environment variable
 #: ``FTBSYSID_BLAS_THREADS``; 0 leaves the libraries' own setting). One by default: the
-#: matrices here are small, and a multi-threaded OpenBLAS on a machine whose cores are
-#: busy (with the simulator, a second worker or other work) spins its threads against
-#: them, so that a 6 x 6 solve can take half a second.
+#: matrices here are small, and a multi-threaded OpenBLAS on cores that are busy (with
+#: the simulator, a second worker or other work) spins its threads against them, which
+#: makes even tiny solves slow.
 BLAS_THREADS_VARIABLE = "FTBSYSID_BLAS_THREADS"
-
-_BLAS_CONTROLLER: Any = None
 
 
 def blas_threads() -> int:
@@ -31,19 +29,17 @@ def blas_threads() -> int:
 
 
 @contextmanager
-def blas_single_thread() -> Iterator[None]:
+def blas_limited() -> Iterator[None]:
     """Run the enclosed BLAS and LAPACK calls on :func:`blas_threads` threads (one by
-    default); a no-op when the limit is 0."""
-    global _BLAS_CONTROLLER
+    default); a no-op when the limit is 0. The libraries are looked up at each call, so
+    one loaded since the last call (scipy's own OpenBLAS) is limited too."""
     n = blas_threads()
     if n == 0:
         yield
         return
-    from threadpoolctl import ThreadpoolController
+    from threadpoolctl import threadpool_limits
 
-    if _BLAS_CONTROLLER is None:
-        _BLAS_CONTROLLER = ThreadpoolController()
-    with _BLAS_CONTROLLER.limit(limits=n, user_api="blas"):
+    with threadpool_limits(limits=n, user_api="blas"):
         yield
 
 
@@ -378,7 +374,10 @@ def json_number(v: Any, where: str, error: type[Exception], positive: bool = Fal
         where, v = f"{where}.value", v["value"]
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise error(f"{where}: expected a number, got {_json_kind(v)}")
-    x = float(v)
+    try:
+        x = float(v)
+    except OverflowError:
+        raise error(f"{where}: not finite (an integer of {len(str(v))} digits)") from None
     if not math.isfinite(x):
         raise error(f"{where}: not finite ({x})")
     if positive and not x > 0:

@@ -307,7 +307,7 @@ def test_probe_leaves_the_run_logs_unchanged(samples):
     for cmd in PROBE:
         r = runner.invoke(app, [a.format(d=samples) for a in cmd])
         assert r.exit_code in (0, 1, 2), (cmd, r.output)
-        assert "Traceback" not in r.output and not isinstance(r.exception, (AssertionError, TypeError)), (cmd, r.output)
+        assert r.exception is None or isinstance(r.exception, SystemExit), (cmd, r.output, r.exception)
         after = _sha(samples)
         assert {k: after.get(k) for k in before} == before, cmd
 

@@ -35,9 +35,9 @@ __all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "BadG
 def main(argv: Optional[List[str]] = None) -> None:
     """Console-script entry point: the command with BLAS on one thread (see
     :data:`ftbsysid.util.BLAS_THREADS_VARIABLE`), in its workers too."""
-    from ftbsysid.util import blas_single_thread, limit_worker_blas
+    from ftbsysid.util import blas_limited, limit_worker_blas
 
     limit_worker_blas()
-    with blas_single_thread():
+    with blas_limited():
         app(args=argv, prog_name="ftbsysid")
 

@@ -31,7 +31,8 @@ def datasets_make(
         from ftbsysid.datasets.visibility import with_effects
 
         check_counts(("--seed", seed, 0))
-        if overwrite and any(outdir.glob("*.h5")) and not (outdir / "truth.json").exists():
+        if overwrite and (any(outdir.glob("*.h5")) or any(outdir.glob("*.hdf5"))) \
+                and not (outdir / "truth.json").exists():
             # --overwrite replaces a synthetic campaign, never a folder of the rig's run logs
             raise BadOption(f"{outdir}: holds run files but no truth.json: not a synthetic campaign; "
                             "not overwritten")

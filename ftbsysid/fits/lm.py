@@ -4,11 +4,14 @@ The free fit has a few hundred unknowns (the table modes among them) and tens of
 thousands of residuals. MINPACK's ``lmder`` (scipy's ``method="lm"``) factors that tall
 Jacobian with its own unblocked Householder loop at every iteration, which costs more
 than the simulations. Here the Jacobian is factored once per iteration by LAPACK's
-blocked QR; every damping trial then solves only the small ``2n x n`` system
-``[R; sqrt(mu) I] du = -[Q^T r; 0]``, the same regularised step MINPACK takes, so the
-valleys of these fits are followed as closely. The damping follows Nielsen's gain-ratio
-rule (Madsen, Nielsen and Tingleff, *Methods for non-linear least squares problems*,
-2004, Sec. 3.2).
+blocked QR and the small triangular factor by an SVD, so that every trial step costs a
+few n-vectors. The trust-region logic is MINPACK's (Moré, "The Levenberg-Marquardt
+algorithm: implementation and theory", 1978): the step whose length is the trust
+radius, the radius shrunk after a poor step and widened after a good one, the same
+convergence tests. That radius control, not a damping rule of thumb, is what follows
+the curved valleys of the divergent free runs. (``ftbsysid.gap.lm`` is the gap refits'
+own bounded Marquardt iteration on the normal equations, for their few tens of
+unknowns.)
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import numpy as np
 from scipy.linalg import qr_multiply
 from scipy.optimize import OptimizeResult
 
-from ftbsysid.util import blas_single_thread
+from ftbsysid.util import blas_limited
 
 __all__ = ["levenberg_marquardt_qr"]
 
@@ -146,7 +149,7 @@ def levenberg_marquardt_qr(fun: Callable[[np.ndarray], np.ndarray], jac: Callabl
     cost = 0.5 * float(r @ r)
     nfev, njev, status, par, delta = 1, 0, 0, 0.0, 0.0
     J = None
-    with blas_single_thread():
+    with blas_limited():
         while nfev < max_nfev and not status:
             J = jac(x)
             njev += 1

@@ -13,7 +13,7 @@ import pytest
 from scipy.optimize import least_squares
 
 from ftbsysid.fits.lm import levenberg_marquardt_qr
-from ftbsysid.util import BLAS_THREADS_VARIABLE, blas_single_thread
+from ftbsysid.util import BLAS_THREADS_VARIABLE, blas_limited
 from nist_data import read_nist
 
 
@@ -89,19 +89,20 @@ def test_budget_and_gauss_newton_tolerance():
     assert loose.cost - full.cost < 1e-2
 
 
-def test_blas_single_thread_restores_the_limit(monkeypatch):
+def test_blas_limited_restores_the_limit(monkeypatch):
     """One BLAS thread inside (the default), the setting before it restored after; the
     variable set to 0 leaves the libraries' own setting inside too."""
+    import scipy.linalg  # noqa: F401  (scipy's own OpenBLAS is loaded: it must be limited too)
     from threadpoolctl import threadpool_info
 
     monkeypatch.delenv(BLAS_THREADS_VARIABLE, raising=False)
     before = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
-    with blas_single_thread():
+    with blas_limited():
         inside = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
     after = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
-    assert all(n == 1 for n in inside)
+    assert len(inside) == len(before) and all(n == 1 for n in inside)  # numpy's and scipy's BLAS
     assert after == before
     monkeypatch.setenv(BLAS_THREADS_VARIABLE, "0")
-    with blas_single_thread():
+    with blas_limited():
         untouched = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
     assert untouched == before

@@ -68,8 +68,8 @@ def test_blown_level_sigma_covers_the_truth_off_its_sweeps(day):
         # the increment's own posterior sd there (the no-blowing part's error cancels)
         sd = np.sqrt(srf.gps[c].predict(Q[:, list(srf.dims)])[1])
         z = (inc - true) / sd
-        print(c, np.sqrt(np.mean(z**2)), np.max(np.abs(z)))
-        assert np.sqrt(np.mean(z**2)) < 1.2 and np.max(np.abs(z)) < 3.0, c
+        assert np.sqrt(np.mean(z**2)) < 1.2 and np.max(np.abs(z)) < 3.0, (c, np.sqrt(np.mean(z**2)),
+                                                                         np.max(np.abs(z)))
 
 
 @pytest.mark.slow

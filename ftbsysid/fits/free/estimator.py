@@ -35,7 +35,7 @@ from ftbsysid.fits.free.starts import (
     start_points,
 )
 from ftbsysid.fits.free.support import support_warnings
-from ftbsysid.fits.free.tables import fitted_tables, refit_informed, select_modes
+from ftbsysid.fits.free.tables import fallback_warnings, fitted_tables, refit_informed, select_modes
 from ftbsysid.fits.result import Estimate, FitInfo, FitResult, Provenance, ResultView
 from ftbsysid.model import ModelParams, StaticTables
 from ftbsysid.model.params import PACKED_NAMES, UNITS
@@ -97,6 +97,7 @@ class _Fitting:
     found: list[Any] = field(default_factory=list)
     iterations: int = 0
     lis_info: dict[str, Any] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
 
     @property
     def sol(self) -> Any:
@@ -231,6 +232,7 @@ class FreeFit:
         base = base or base_params_from_run(runs[0], **blowing_lags(blowing))
         P = self._parameters(data, tables, base)
         fitting = self._set_up(data, tables, P, modes, n_lead)
+        fitting.notes = fallback_warnings(static, data, n_lead, self.refine_static)
         self._minimise(fitting)
         if n_lead is not None and self.n_refine is None and len(modes) > fitting.prob.n_z:
             self._refine_informed(fitting)
@@ -341,7 +343,7 @@ class FreeFit:
             warns += diag.bootstrap_warnings(boot_sd, nfail, self.bootstrap, unc.cov_crb, names, len(data))
         warns += diag.second_minimum_warnings(fitting.found, names, unc.sig)
         warns += diag.uncertainty_warnings(names, sol.x, unc, corr)
-        return boot_sd, warns
+        return boot_sd, warns + fitting.notes
 
     def _extra(self, fitting: _Fitting, unc: Uncertainty, ic: np.ndarray, z: np.ndarray, shifts: np.ndarray,
                shift_sd: np.ndarray) -> dict[str, Any]:

@@ -18,7 +18,8 @@ from ftbsysid.fits.free.data import FreeRunData
 from ftbsysid.fits.free.problem import OutputErrorProblem, mode_arrays
 from ftbsysid.fits.free.solve import solve
 from ftbsysid.fits.free.starts import Bounds
-from ftbsysid.util import blas_single_thread
+from ftbsysid.fits.static.database import NoLevelSurfaces
+from ftbsysid.util import blas_limited
 from ftbsysid.model import StaticTables
 
 #: Share of the region's (correlation) variance the region modes must carry, and at
@@ -68,11 +69,23 @@ def select_modes(static: Any, data: Sequence[FreeRunData], refine_static: bool) 
         cmu = None if no_blowing else np.concatenate([np.broadcast_to(d.cmu, d.t.shape) for d in data])
         try:
             modes = static.region_modes(phi, gamma, cmu, frac=REGION_FRACTION, max_modes=REGION_MAX_MODES)
-        except ValueError:
+        except NoLevelSurfaces:
             modes = ()
         if modes:
             return lead_and_tail(modes, REFINE_PER_CHANNEL)
     return relevant_modes(getattr(static, "modes", ()) or (), data), None
+
+
+def fallback_warnings(static: Any, data: Sequence[FreeRunData], n_lead: int | None,
+                      refine_static: bool) -> list[str]:
+    """A warning when blown free runs got the database's global modes instead of region
+    modes: their sigma then leaves out most of the blown table's uncertainty."""
+    blown = any(np.any(np.abs(d.cmu) >= 1e-6) for d in data)
+    if not (refine_static and blown and n_lead is None and hasattr(static, "region_modes")):
+        return []
+    return ["the static database has no level surfaces for the free runs' blowing: their table "
+            "uncertainty is the database's global modes only, and the sigmas may be too small "
+            "(rebuild the database with `ftbsysid static`)"]
 
 
 def informed_rotation(prob: OutputErrorProblem, x: np.ndarray,
@@ -111,7 +124,7 @@ def informed_rotation(prob: OutputErrorProblem, x: np.ndarray,
     arrays = [mode_arrays(m) for m in modes]
     Mp = np.stack([a for a, _ in arrays])
     Mg = np.stack([b for _, b in arrays])
-    with blas_single_thread():
+    with blas_limited():
         Rp = (Vt @ Mp.reshape(K, -1)).reshape((K, *Mp.shape[1:]))
         Rg = (Vt @ Mg.reshape(K, -1)).reshape((K, *Mg.shape[1:]))
     rotated = tuple(zip(Rp, Rg))
@@ -132,7 +145,7 @@ def right_singular(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     in the directions of tiny singular values, which are propagated, not refined, and
     still form an orthonormal basis with the others.
     """
-    with blas_single_thread():
+    with blas_limited():
         w, V = np.linalg.eigh(J.T @ J)
     order = np.argsort(w)[::-1]
     return np.sqrt(np.clip(w[order], 0.0, None)), V[:, order].T

@@ -23,7 +23,7 @@ radians in the API (degrees only in reports and coverage distances).
 
 from ftbsysid.fits.static.build import build_static_database
 from ftbsysid.fits.static.common import CHANNELS, DEG, StaticFitError
-from ftbsysid.fits.static.database import StaticDatabase
+from ftbsysid.fits.static.database import NoLevelSurfaces, StaticDatabase
 from ftbsysid.fits.static.holds import cluster_levels, collect_holds
 from ftbsysid.fits.static.io import load_static_database
 from ftbsysid.fits.static.modes import TableMode

@@ -21,6 +21,11 @@ from ftbsysid.fits.static.region import LevelSurface, node_span, region_level_mo
 from ftbsysid.model.tables import StaticTables
 
 
+
+class NoLevelSurfaces(ValueError):
+    """A blowing level the free runs use has no level surfaces in the database (a file
+    written before they were saved), so its region modes cannot be drawn."""
+
 @dataclass(frozen=True, eq=False)
 class StaticDatabase(ResultView):
     """Static tables with their uncertainty and the quantities derived from them.
@@ -126,7 +131,7 @@ class StaticDatabase(ResultView):
             if k == k0 and abs(cu) <= cmu_tol(0.0):
                 continue
             if abs(tb.cmu[k] - cu) > cmu_tol(tb.cmu[k]) or k not in self.surfaces:
-                raise ValueError(f"C_mu {cu:.4g}: no blowing level of the database with its surfaces")
+                raise NoLevelSurfaces(f"C_mu {cu:.4g}: no blowing level of the database with its surfaces")
             m = cmu == cu
             boxes[k] = (node_span(tb.phi, phi[m], margin), node_span(tb.gamma, gamma[m], margin))
         return region_level_modes(tb, self.gp0, self.gp0_dims, k0, self.surfaces, boxes, frac, max_modes)

@@ -8,7 +8,7 @@ from typing import Any, Iterable
 import numpy as np
 from scipy.interpolate import LinearNDInterpolator
 
-from ftbsysid.util import blas_single_thread
+from ftbsysid.util import blas_limited
 
 G0 = 9.80665  # [m/s^2], the value the contract uses
 
@@ -152,7 +152,7 @@ class Tare:
         if spread and len(self.phi) >= 3:
             try:
                 lin = LinearNDInterpolator(np.column_stack([self.phi, self.gamma]), self.loads)
-                with blas_single_thread():  # its barycentric transforms: many tiny solves
+                with blas_limited():  # its barycentric transforms: many tiny solves
                     out = lin(phi, gamma)
             except Exception:  # degenerate (collinear) point sets: use the additive model
                 pass
