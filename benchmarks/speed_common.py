@@ -3,7 +3,7 @@ command timed in a fresh process of either tree, the machine's load, the 32-run 
 
 A command is timed as a user runs it: ``python -m ftbsysid.cli ...`` in a new process
 whose working folder is the tree's root, so that ``import ftbsysid`` is that tree's code
-(this tree's or the baseline's, 09e3578 by default at ``/work/base``, read-only: numba
+(this tree's or the baseline's, 09e3578, from ``--base PATH`` or ``$FTBSYSID_BASE``, read-only: numba
 then caches its kernels in the user's cache folder). Both trees are run in the same
 invocation, one after the other on the same inputs, so that their ratio sees the same
 machine; the load average is printed with each time because absolute times on a shared
@@ -30,7 +30,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 #: The baseline the speed issue measures against (a read-only checkout of it).
 BASE_COMMIT = "09e3578"
-BASE_DEFAULT = os.environ.get("FTBSYSID_BASE", "/work/base")
+BASE_DEFAULT = os.environ.get("FTBSYSID_BASE")
 
 #: The 32-run test day of the command benchmarks: the tunnel-day plan (12 static, 9 step
 #: runs, wind-off) with 10 free runs instead of 6.
@@ -86,6 +86,8 @@ def trees(args: argparse.Namespace) -> list[tuple[str, Path]]:
     """(label, root) of this tree and, unless ``--no-base``, the baseline."""
     out = [("now", REPO)]
     if not args.no_base:
+        if not args.base:
+            sys.exit("no baseline: give --base PATH (a checkout of 09e3578), set $FTBSYSID_BASE, or --no-base")
         base = Path(args.base)
         if not (base / "ftbsysid").is_dir():
             sys.exit(f"--base {base}: no ftbsysid checkout there (give --base PATH or --no-base)")
@@ -95,7 +97,7 @@ def trees(args: argparse.Namespace) -> list[tuple[str, Path]]:
 
 def add_base_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--base", default=BASE_DEFAULT,
-                   help=f"checkout of the baseline (code {BASE_COMMIT}); default {BASE_DEFAULT} or $FTBSYSID_BASE")
+                   help=f"checkout of the baseline (code {BASE_COMMIT}); default $FTBSYSID_BASE")
     p.add_argument("--no-base", action="store_true", help="time this tree only (no ratio)")
 
 
