@@ -48,7 +48,7 @@ def _step_for_radius(sv: np.ndarray, c: np.ndarray, Vt: np.ndarray, delta: float
     if np.linalg.norm(gn) <= 1.1 * delta:
         return gn, 0.0
     hi = par if par > 0 else float(sv[0] ** 2)
-    while np.linalg.norm(step(hi)) > delta:
+    while np.linalg.norm(step(hi)) > delta and hi < 1e300:  # a radius shrunk to 0 ends too
         hi *= 10.0
     lo = hi * 1e-16
     for _ in range(80):
