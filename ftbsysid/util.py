@@ -326,12 +326,10 @@ class BadInputFile(ValueError):
     used; the message is one line, ``PATH: FIELD: reason``, as for a run file."""
 
 
-def read_json_object(path: str | os.PathLike[str], what: str, error: type[Exception]) -> dict[str, Any]:
-    """The JSON object held by file ``path`` (a ``what``: "parameter file"); a missing
-    file, a folder, an HDF5 file, text that is not UTF-8 JSON, or JSON that is not an
-    object raises ``error`` with one line ``PATH: FIELD: reason``."""
-    import json
-
+def read_text(path: str | os.PathLike[str], what: str, error: type[Exception]) -> str:
+    """The UTF-8 text of file ``path`` (a ``what``: "parameter file"); a missing file, a
+    folder, an unreadable file, an HDF5 file or bytes that are not UTF-8 raise ``error``
+    with one line ``PATH: file: reason``."""
     p = Path(path)
     if not p.exists():
         raise error(f"{p}: file: no such {what}")
@@ -344,9 +342,21 @@ def read_json_object(path: str | os.PathLike[str], what: str, error: type[Except
     if raw[:8] == HDF5_SIGNATURE:
         raise error(f"{p}: file: not a readable JSON {what} (an HDF5 file)")
     try:
-        d = json.loads(raw.decode("utf-8"))
+        return raw.decode("utf-8")
     except UnicodeDecodeError:
         raise error(f"{p}: file: not a readable JSON {what} (not UTF-8 text)") from None
+
+
+def read_json_object(path: str | os.PathLike[str], what: str, error: type[Exception]) -> dict[str, Any]:
+    """The JSON object held by file ``path`` (a ``what``: "parameter file"); a missing
+    file, a folder, an HDF5 file, text that is not UTF-8 JSON, or JSON that is not an
+    object raises ``error`` with one line ``PATH: FIELD: reason``."""
+    import json
+
+    p = Path(path)
+    text = read_text(p, what, error)
+    try:
+        d = json.loads(text)
     except json.JSONDecodeError as e:
         raise error(f"{p}: file: not a readable JSON {what} ({e.msg} at line {e.lineno})") from None
     except RecursionError:

@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from ftbsysid.util import HDF5_SIGNATURE, BadInputFile, json_number, read_json_object
+from ftbsysid.util import HDF5_SIGNATURE, BadInputFile, json_number, read_json_object, read_text
 
 
 class BadOption(ValueError):
@@ -99,20 +99,8 @@ def read_fit_document(path: Path, what: str) -> dict[str, Any]:
 def check_text_file(path: Path, what: str) -> None:
     """Refuse a file argument that cannot be a JSON document before it is parsed: a folder,
     an HDF5 file, bytes that are not UTF-8 (a missing file is left to the reader)."""
-    if not path.exists():
-        return
-    if path.is_dir():
-        raise BadInputFile(f"{path}: file: is a folder, not a {what}")
-    try:
-        raw = path.read_bytes()
-    except OSError as e:
-        raise BadInputFile(f"{path}: file: cannot read ({e.strerror or e})") from None
-    if raw[:8] == HDF5_SIGNATURE:
-        raise BadInputFile(f"{path}: file: an HDF5 file, not a {what}")
-    try:
-        raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise BadInputFile(f"{path}: file: not UTF-8 text, not a {what}") from None
+    if path.exists():
+        read_text(path, what, BadInputFile)
 
 
 def check_static_file(path: Path) -> None:
@@ -160,6 +148,4 @@ def load_static(path: Path) -> Any:
     try:
         return load_static_database(path)
     except (OSError, KeyError, ValueError, TypeError, IndexError) as e:
-        if isinstance(e, BadInputFile):
-            raise
         raise BadInputFile(f"{path}: file: damaged static database ({type(e).__name__}: {e})") from None
