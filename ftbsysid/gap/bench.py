@@ -38,8 +38,9 @@ Scores (:class:`BenchResult`):
 * null: the null campaigns whose verdict is ``none``;
 * localisation: the leading significant finding lies on a channel, and in a region, where
   the injected effect acts (:data:`EXPECTED`);
-* shrink: the fraction of the held-out residual above noise that the injected effect's
-  candidate closes (``gap_closed``), and in the leading finding's region;
+* shrink: the share of the held-out excess variance above noise that the injected
+  effect's candidate removes in the leading finding's channel (``gap_closed``), and in
+  the leading finding's region;
 * pairs: the rank of each injected effect among the candidates.
 
 Effects the bench does not inject (:data:`NOT_INJECTED`), with the reason, are listed in

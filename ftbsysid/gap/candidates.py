@@ -222,7 +222,7 @@ class CandidateScore:
     heldout_chi2: float
     heldout_n: int
     heldout_gain: float  # base held-out chi2 minus this one's [noise units]
-    gap_closed: float  # fraction of the held-out gap above noise closed [-]
+    gap_closed: float  # share of the held-out excess above noise removed in gap_closed_channel [-]
     d_aic: float
     d_bic: float
     lr: float
@@ -233,6 +233,9 @@ class CandidateScore:
     rms_after: Mapping[str, float]
     qualifies: bool
     rank: int = 0
+    gap_closed_channel: str | None = None  # the channel gap_closed is measured in
+    shrink_by_channel: Mapping[str, float | None] = field(default_factory=dict)  # channel -> share removed [-]
+    note: str = ""  # why a candidate that passed the tests does not qualify
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -242,6 +245,8 @@ class CandidateScore:
             "lr": self.lr, "p_value": self.p_value, "p_value_note": self.p_value_note,
             "shrink_in_region": self.region_shrink, "rms_before": dict(self.rms_before),
             "rms_after": dict(self.rms_after), "explains": self.qualifies,
+            "gap_closed_channel": self.gap_closed_channel, "shrink_by_channel": dict(self.shrink_by_channel),
+            "note": self.note,
         }
 
 

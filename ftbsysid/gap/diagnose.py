@@ -7,8 +7,9 @@ withheld runs (:mod:`ftbsysid.gap.candidates`) and gives a verdict:
 
 * an effect name: the best held-out candidate that *explains* the gap: its
   likelihood-ratio p-value is below ``alpha``, it lowers the held-out chi-square by more
-  than ``min_gain`` noise units (times the noise colour), it closes at least
-  ``min_closed`` of the held-out gap above the noise and its fitted magnitude is
+  than ``min_gain`` noise units (times the noise colour), it removes at least
+  ``min_closed`` of the held-out excess variance above the noise floor in the leading
+  finding's channel (``rms^2 - 1``, the gap closed) and its fitted magnitude is
   resolved (``min_z``); and there is a gap to explain: a significant region, or (a
   misfit spread too thinly for any region, such as a dead time the refitted lags mostly
   absorb) the candidate's own evidence is strong (LR p below ``alpha**2``, held-out gain
@@ -80,7 +81,9 @@ class GapSettings:
     min_gain : float
         Held-out chi-square gain, in units of the noise colour, a candidate must bring.
     min_closed : float
-        Fraction of the held-out gap above noise a candidate must close [-].
+        Share of the held-out excess variance above the noise floor (``rms^2 - 1``) in
+        the leading finding's channel a candidate must remove [-]: an effect that
+        leaves most of the gap where the user sees it does not explain it.
     min_z : float
         The fitted magnitude must be at least this many standard errors from zero (in
         one of its fields) [-].
@@ -118,7 +121,7 @@ class GapSettings:
     min_ratio: float = 1.5
     alpha: float = 1e-3
     min_gain: float = 10.0
-    min_closed: float = 0.2
+    min_closed: float = 0.5
     min_z: float = 3.0
     strong_gain: float = 10.0
     tie_tolerance: float = 0.1
@@ -313,6 +316,10 @@ class GapDiagnosis:
         w = winners[0]
         verdict, region, reg_shrink = winner_verdict(ctx.data, rnd, w, ties(self.settings, rnd, winners, ctx.colour),
                                                      first.top, first.findings)
+        # one gap-closed figure: the verdict's channel's, in the candidates' list too
+        named = replace(w, gap_closed=verdict["gap_closed"], gap_closed_channel=verdict["gap_closed_channel"])
+        rnd = replace(rnd, scores=[named if c is w else c for c in rnd.scores])
+        w = named
         second = None
         if self.settings.second_round:
             ctx.say(f"second round: the other candidates on top of {w.name}")
@@ -332,7 +339,8 @@ class GapDiagnosis:
                           "effect": second["effect"], "candidates": [c.to_dict() for c in second["scores"]]}
         augmented = (augmented_doc(second["fit"], s2, ctx.colour, also=w) if s2 is not None
                      else augmented_doc(rnd.full[w.name], w, ctx.colour))
-        shrink = {"rms_before": w.rms_before, "rms_after": w.rms_after, "gap_closed": w.gap_closed,
+        shrink = {"rms_before": w.rms_before, "rms_after": w.rms_after, "gap_closed": verdict["gap_closed"],
+                  "gap_closed_channel": verdict["gap_closed_channel"], "shrink_by_channel": dict(w.shrink_by_channel),
                   "region": region.to_dict() if region else None, "shrink_in_region": reg_shrink}
         curves = {"before": rnd.held.get(None, {}), "after": rnd.held.get(w.name, {}), "data": ctx.data}
         return Decision(verdict, shrink, scores, augmented=augmented, second_round=second_doc, curves=curves)

@@ -162,9 +162,11 @@ class GapResult:
         for c in self.candidates:
             pv = ", ".join(f"{k}={e['value']:.3g}" for k, e in c.parameters.items())
             cands.append(f"  {c.rank:2d}. {c.name:26s} gain {c.heldout_gain:9.1f}  closed {100 * c.gap_closed:5.1f} %"
-                         f"  dAIC {c.d_aic:9.1f}  p {c.p_value:.1e}  {pv}{'  <- explains' if c.qualifies else ''}")
+                         f" {c.gap_closed_channel or '':8s}  dAIC {c.d_aic:9.1f}  p {c.p_value:.1e}  {pv}"
+                         f"{'  <- explains' if c.qualifies else ''}{'  (' + c.note + ')' if c.note else ''}")
         cands += [f"  untestable: {n}: {why}" for n, why in self.untestable.items()]
-        blocks.append(("candidates (held-out chi2 gain [noise units], gap closed, dAIC, p):", cands))
+        blocks.append(("candidates (held-out chi2 gain [noise units], share of the held-out excess above noise "
+                       "removed and its channel, dAIC, p):", cands))
         fse = {k: c.get("floor_rms_se") for k, c in self.channels.items() if c.get("floor_rms_se") is not None}
         if fse:
             # a gap of a few per cent is only as real as the floor under it

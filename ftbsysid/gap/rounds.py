@@ -26,7 +26,7 @@ from ftbsysid.gap.data import GapData
 from ftbsysid.gap.problem import effect_fields
 from ftbsysid.gap.refit import RefitResult, residuals_by_run
 from ftbsysid.gap.residuals import Finding
-from ftbsysid.gap.scoring import affected_runs, gap_closed, region_shrink
+from ftbsysid.gap.scoring import affected_runs, channel_shrink, gap_closed, region_shrink
 from ftbsysid.gap.starts import effect_start, effect_starts
 from ftbsysid.model import StaticTables
 
@@ -144,8 +144,8 @@ def score_candidate(s: Any, data: GapData, name: str, f: RefitResult, base_fit: 
     k = len(f.fitted) or len(effect_fields(name))  # a floored fit: the effect's own count
     lr = (base_fit.chi2 - f.chi2) / colour
     p, note = p_value(name, lr, k)
-    closed = gap_closed(data, {r: v for r, v in base_ho.items() if r in aff},
-                        {r: v for r, v in ho.items() if r in aff}, colour, alpha=s.alpha)
+    # the gap closed is the held-out rms's, in the leading finding's channel
+    closed, closed_ch = gap_closed(data, base_ho, ho, top.channel if top else None)
     shrink = region_shrink(data, base_ho, ho, top) if top else None
     est = param_estimates(f, colour)
     # the fitted magnitude must be resolved (|value| >= min_z sigma in one field at
@@ -157,4 +157,5 @@ def score_candidate(s: Any, data: GapData, name: str, f: RefitResult, base_fit: 
         name=name, parameters=est, heldout_chi2=chi, heldout_n=int(sum(v.size for r, v in ho.items() if r in aff)),
         heldout_gain=gain, gap_closed=closed, d_aic=(f.chi2 + 2 * k) - base_fit.chi2,
         d_bic=(f.chi2 + k * math.log(max(f.n, 1))) - base_fit.chi2, lr=lr, p_value=p, p_value_note=note,
-        region_shrink=shrink, rms_before=rms_b, rms_after=channel_rms(data, ho), qualifies=q)
+        region_shrink=shrink, rms_before=rms_b, rms_after=channel_rms(data, ho), qualifies=q,
+        gap_closed_channel=closed_ch, shrink_by_channel=channel_shrink(data, base_ho, ho))

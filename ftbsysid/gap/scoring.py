@@ -1,5 +1,5 @@
 """Scores of a candidate against the base on the withheld runs: the runs it can change,
-the fraction of the gap above noise it closes, and its shrink in a region.
+the share of the held-out excess above noise it removes per channel and in a region.
 
 All residuals are normalised by the noise floor, so sums of squares are chi-squares in
 noise units.
@@ -11,15 +11,15 @@ import math
 from typing import Any, Mapping, Sequence
 
 import numpy as np
-from scipy import stats
 
-from ftbsysid.gap.data import FREE_CHANNELS, STEP_CHANNELS, GapData, chi2_noise_sd
+from ftbsysid.gap.data import FREE_CHANNELS, STEP_CHANNELS, GapData
 from ftbsysid.gap.refit import RefitResult, residuals_by_run
 from ftbsysid.gap.residuals import Finding, free_regions, step_regions
 from ftbsysid.model import StaticTables
 from ftbsysid.model.effects import EFFECTS, Effects
 
-__all__ = ["affected_runs", "effect_region", "gap_closed", "region_shrink", "region_sums"]
+__all__ = ["affected_runs", "channel_shrink", "channel_sums", "effect_region", "excess_shrink", "gap_closed",
+           "region_shrink", "region_sums"]
 
 
 def affected_runs(data: GapData, tables: StaticTables, fit: Any, name: str,
@@ -36,56 +36,70 @@ def affected_runs(data: GapData, tables: StaticTables, fit: Any, name: str,
     return {k for k in r0 if np.nanmax(np.abs(r0[k] - r1[k])) > threshold}
 
 
-def gap_closed(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[str, np.ndarray],
-               colour: float = 1.0, z: float = 2.0, alpha: float = 1e-3) -> float:
-    """Fraction of the held-out gap above noise closed, over the channels where the
-    candidate lowers the held-out chi-square demonstrably.
+def excess_shrink(ss_b: float, ss_a: float, n: int) -> float | None:
+    """Share of the excess mean square above the noise floor (``ms - 1``, residuals in
+    noise units) that ``after`` removes: ``(ss_b - ss_a) / (ss_b - n)``, at most 1 (below
+    the floor is all the data can show); None where the reference has no excess.
 
-    A channel counts when its gain ``sb - sa`` exceeds ``z`` standard deviations of a
-    paired difference on the same samples (``2 sqrt(colour sum (b - a)^2)``, as for the
-    ties): a channel the candidate does not demonstrably change would add only its floor
-    error to the gap (the floor of some 3600 coloured samples is uncertain by some 100
-    chi-square units, of the order of a small effect's whole gap). On a channel that
-    counts, the gap is the gain plus what is left above the floor, ``sa - n``, when that
-    is significant at ``alpha`` (one-sided, the level of the findings): beyond
-    ``norm.isf(alpha)`` standard deviations of the chi-square that a model without
-    error would leave there (:func:`ftbsysid.gap.data.chi2_noise_sd`: the noise's own
-    scatter and its floor's error). What is left within them, or below the floor, is
-    not a gap the data can show, and counts as closed: a floor a few per cent low would
-    otherwise read as a gap that no candidate can close.
-    """
-    z_left = float(stats.norm.isf(alpha))
-    gain = gap = 0.0
-    for run_ids in ([d.run_id for d in data.free], [s.run_id for s in data.step]):
-        ids = [r for r in run_ids if r in before and r in after]
+    It is the rms before and after, rms_b^2 - rms_a^2 over rms_b^2 - 1, so that the
+    figure a user reads is the one the held-out rms figures give."""
+    if n == 0 or ss_b <= n:
+        return None
+    return float(min((ss_b - ss_a) / (ss_b - n), 1.0))
+
+
+def channel_sums(data: GapData, before: Mapping[str, np.ndarray],
+                 after: Mapping[str, np.ndarray]) -> dict[str, tuple[float, float, int]]:
+    """Channel -> held-out sums of squares before and after, and the samples, over the
+    runs in both (residuals in noise units)."""
+    out: dict[str, tuple[float, float, int]] = {}
+    for runs, chans in ((data.free, FREE_CHANNELS), (data.step, STEP_CHANNELS)):
+        ids = [d.run_id for d in runs if d.run_id in before and d.run_id in after]
         if not ids:
             continue
-        for c in range(before[ids[0]].shape[1]):
-            b = [before[r][:, c] for r in ids]
-            a = [after[r][:, c] for r in ids]
-            sb = float(sum(np.sum(x ** 2) for x in b))
-            sa = float(sum(np.sum(x ** 2) for x in a))
-            d2 = float(sum(np.sum((x - y) ** 2) for x, y in zip(b, a)))
-            n = sum(x.size for x in b)
-            g = sb - sa
-            if g > 0 and g > z * 2.0 * math.sqrt(max(colour, 1.0) * d2):
-                left = sa - n
-                if left <= z_left * chi2_noise_sd(data.floor_error, ids, [x.size for x in b], c):
-                    left = 0.0
-                gain += g
-                gap += g + max(left, 0.0)
-    return float(min(gain / gap, 1.0)) if gap > 0 else 0.0
+        for c, ch in enumerate(chans):
+            if before[ids[0]].shape[1] <= c:
+                continue
+            ss_b = float(sum(np.sum(before[r][:, c] ** 2) for r in ids))
+            ss_a = float(sum(np.sum(after[r][:, c] ** 2) for r in ids))
+            out[ch] = (ss_b, ss_a, int(sum(before[r].shape[0] for r in ids)))
+    return out
+
+
+def channel_shrink(data: GapData, before: Mapping[str, np.ndarray],
+                   after: Mapping[str, np.ndarray]) -> dict[str, float | None]:
+    """Channel -> share of its held-out excess above the noise floor removed
+    (:func:`excess_shrink`; None where the reference has no excess)."""
+    return {ch: excess_shrink(*v) for ch, v in channel_sums(data, before, after).items()}
+
+
+def gap_closed(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[str, np.ndarray],
+               channel: str | None = None) -> tuple[float, str | None]:
+    """The gap closed: the share of the held-out excess above the noise floor that
+    ``after`` removes in ``channel`` (the leading finding's; 0 where it has no excess),
+    and that channel.
+
+    Without a channel, the one where ``after`` lowers the held-out sum of squares most
+    significantly (``(ss_b - ss_a) / sqrt(n)``): the channel where the candidate acts.
+    The figure is the rms's, so a candidate that leaves the rms where it was reports 0
+    however many tests say it changed something elsewhere."""
+    sums = channel_sums(data, before, after)
+    if channel is None:
+        drops = {ch: (b - a) / math.sqrt(n) for ch, (b, a, n) in sums.items() if n}
+        channel = max(drops, key=drops.get) if drops else None
+    if channel is None or channel not in sums:
+        return 0.0, channel
+    v = excess_shrink(*sums[channel])
+    return (0.0 if v is None else v), channel
 
 
 def region_shrink(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[str, np.ndarray],
                   f: Finding) -> float | None:
-    """Fraction of the excess mean square of region ``f`` (held out) that is closed."""
+    """Share of the excess mean square of region ``f`` (held out) above the noise floor
+    that is removed (:func:`excess_shrink`)."""
     if f.kind == "frequency":
         return None
-    ss_b, ss_a, n = region_sums(data, before, after, f)
-    if n == 0 or ss_b <= n:
-        return None
-    return float((ss_b - ss_a) / (ss_b - n))
+    return excess_shrink(*region_sums(data, before, after, f))
 
 
 def effect_region(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[str, np.ndarray],

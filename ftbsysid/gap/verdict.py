@@ -16,7 +16,7 @@ from ftbsysid.gap.candidates import CandidateScore
 from ftbsysid.gap.data import GapData
 from ftbsysid.gap.residuals import Finding
 from ftbsysid.gap.rounds import Round
-from ftbsysid.gap.scoring import effect_region, region_shrink
+from ftbsysid.gap.scoring import effect_region, gap_closed, region_shrink
 
 __all__ = ["candidates_that_explain", "none_verdict", "paired_sd", "ties", "unexplained_verdict",
            "winner_verdict"]
@@ -70,21 +70,29 @@ def winner_verdict(data: GapData, rnd: Round, w: CandidateScore, tied: Sequence[
                    findings: Sequence[Finding]) -> tuple[dict[str, Any], Finding | None, float | None]:
     """The verdict naming ``w``, the region it is localised in and the shrink there.
 
-    With a significant region (``top``) that is the region; without one, the region
-    where the winner's held-out residual shrinks most (the most significant drop)."""
-    reason = (f"{w.name} closes {100 * w.gap_closed:.0f} % of the held-out gap above noise "
+    With a significant region (``top``) that is the region; without one, the region of
+    the winner's gap-closed channel where its held-out residual shrinks most (the most
+    significant drop), so that the gap closed and the region are of one channel."""
+    region, reg_shrink = top, w.region_shrink
+    closed, channel = w.gap_closed, w.gap_closed_channel
+    base_ho, w_ho = rnd.held.get(None, {}), rnd.held.get(w.name, {})
+    if top is None:
+        own = [f for f in findings if f.channel == channel] or list(findings)
+        region = effect_region(data, base_ho, w_ho, own)
+        reg_shrink = region_shrink(data, base_ho, w_ho, region) if region else None
+        if region is not None and region.channel != channel:
+            closed, channel = gap_closed(data, base_ho, w_ho, region.channel)
+    rb, ra = w.rms_before.get(channel or ""), w.rms_after.get(channel or "")
+    rms = f", held-out rms/noise {rb:.2f} -> {ra:.2f}" if rb is not None and ra is not None else ""
+    reason = (f"{w.name} removes {100 * closed:.0f} % of the held-out excess above noise in {channel}{rms} "
               f"(held-out chi2 -{w.heldout_gain:.0f} noise units, LR p = {w.p_value:.1e})")
     if tied:
         reason += "; " + ", ".join(tied) + " explain(s) the data about as well: these data cannot tell them apart"
-    region, reg_shrink = top, w.region_shrink
-    if top is None:
-        base_ho = rnd.held.get(None, {})
-        region = effect_region(data, base_ho, rnd.held.get(w.name, {}), findings)
-        reg_shrink = region_shrink(data, base_ho, rnd.held.get(w.name, {}), region) if region else None
+    if top is None and region is not None:
         reason += (" (no region is above the noise on its own: the effect's own evidence names it; "
-                   f"it acts most in {region.channel} {region.region})" if region else "")
+                   f"it acts most in {region.channel} {region.region})")
     verdict = {"effect": w.name, "ties": list(tied), "reason": reason, "parameters": dict(w.parameters),
-               "region": region.to_dict() if region else None,
+               "region": region.to_dict() if region else None, "gap_closed": closed, "gap_closed_channel": channel,
                "localised_by": "finding" if top is not None else "winner's held-out shrink"}
     return verdict, region, reg_shrink
 
@@ -94,7 +102,7 @@ def unexplained_verdict(sig: Sequence[Finding], rms_b: Mapping[str, float]) -> t
     verdict = {"effect": "unexplained", "ties": [], "parameters": {},
                "reason": f"{len(sig)} region(s) above the noise (leading: {sig[0].channel} {sig[0].region}, "
                          f"rms/noise {sig[0].ratio:.2f}) and no candidate explains them"}
-    shrink = {"rms_before": rms_b, "rms_after": rms_b, "gap_closed": 0.0,
+    shrink = {"rms_before": rms_b, "rms_after": rms_b, "gap_closed": 0.0, "gap_closed_channel": sig[0].channel,
               "region": sig[0].to_dict(), "shrink_in_region": None}
     return verdict, shrink
 
@@ -109,6 +117,6 @@ def none_verdict(unclaimed: CandidateScore | None, rms_b: Mapping[str, float]) -
     else:
         reason += " and no candidate explains anything"
     verdict = {"effect": "none", "ties": [], "parameters": {}, "reason": reason}
-    shrink = {"rms_before": rms_b, "rms_after": rms_b, "gap_closed": 0.0, "region": None,
-              "shrink_in_region": None}
+    shrink = {"rms_before": rms_b, "rms_after": rms_b, "gap_closed": 0.0, "gap_closed_channel": None,
+              "region": None, "shrink_in_region": None}
     return verdict, shrink
