@@ -21,12 +21,14 @@ DYNAMIC_NAMES = ("C_pd", "C_gd", "C_pdd", "D_pd", "D_gd", "D_gdd", "tau_phi", "t
 
 
 def resolve_base(campaign: Any, base: Any, tables: Any,
-                 say: Callable[[str], None]) -> tuple[ModelParams, StaticTables, dict[str, Any], dict[str, float]]:
-    """(ModelParams, StaticTables, initial conditions, clock offsets) of the base model.
+                 say: Callable[[str], None]) -> tuple[ModelParams, StaticTables, dict[str, Any], dict[str, float], Any]:
+    """(ModelParams, StaticTables, initial conditions, clock offsets, static database or
+    None) of the base model.
 
     ``base`` is a ModelParams, a FreeFitResult, an Identification, a fit document or
     None (identified here); ``tables`` default to the fit's, else the static database
-    built from the campaign."""
+    built from the campaign. The database (given as ``tables``, the identification's, or
+    built here) brings the table's uncertainty modes; None when only tables are known."""
     from ftbsysid.fits.free import FreeFitResult, base_params_from_run
 
     ics: dict[str, Any] = {}
@@ -39,8 +41,10 @@ def resolve_base(campaign: Any, base: Any, tables: Any,
         say("identifying the base model")
         ident = identify(campaign)
         base = ident
+    db = tables if hasattr(tables, "region_modes") else None
     if hasattr(base, "free") and hasattr(base, "static"):  # Identification
         ident = base
+        db = ident.static if db is None and tables is None else db
         if ident.free is not None:
             base = ident.free
         else:
@@ -69,8 +73,9 @@ def resolve_base(campaign: Any, base: Any, tables: Any,
 
         say("static database")
         tables = build_static_database(campaign)
+        db = tables
     tables = tables.tables if hasattr(tables, "tables") and not isinstance(tables, StaticTables) else tables
-    return params, tables, ics, shifts
+    return params, tables, ics, shifts, db
 
 
 def better_base(data: GapData, tables: StaticTables, base: Any, base_res: Mapping[str, np.ndarray],

@@ -84,6 +84,11 @@ class GapSettings:
         Share of the held-out excess variance above the noise floor (``rms^2 - 1``) in
         the leading finding's channel a candidate must remove [-]: an effect that
         leaves most of the gap where the user sees it does not explain it.
+    isolated_share : float
+        A candidate whose held-out gain comes this much or more from one run must show
+        its signature beyond that run's own freedom (a gain on the other runs, or more
+        than the base refitted on that run alone) to be named
+        (:mod:`ftbsysid.gap.isolation`) [-].
     min_z : float
         The fitted magnitude must be at least this many standard errors from zero (in
         one of its fields) [-].
@@ -122,6 +127,7 @@ class GapSettings:
     alpha: float = 1e-3
     min_gain: float = 10.0
     min_closed: float = 0.5
+    isolated_share: float = 0.6
     min_z: float = 3.0
     strong_gain: float = 10.0
     tie_tolerance: float = 0.1
@@ -192,6 +198,7 @@ class Context:
     colour: float
     executor: Any
     say: Callable[[str], None]
+    db: Any = None  # the static database (its uncertainty modes), None with tables alone
 
 
 class GapDiagnosis:
@@ -258,7 +265,7 @@ class GapDiagnosis:
         the base fit's clock offsets and initial conditions."""
         s = self.settings
         say = progress or (lambda _m: None)
-        params, tables, ics, shifts0 = resolve_base(campaign, base, tables, say)
+        params, tables, ics, shifts0, db = resolve_base(campaign, base, tables, say)
         data = gap_data(campaign, use_steps=s.use_steps)
         if holdout:
             unknown = set(holdout) - set(data.run_ids)
@@ -268,7 +275,7 @@ class GapDiagnosis:
         untestable = {n: why for n in names if (why := testability(n, data, tables))}
         ctx = Context(data=data, tables=tables, theta=pack_params(params),
                       testable=[n for n in names if n not in untestable], splits=folds(data, s.n_folds, holdout),
-                      colour=noise_colour(data), executor=executor, say=say)
+                      colour=noise_colour(data), executor=executor, say=say, db=db)
         return ctx, untestable, shifts0, ics
 
     def localised_round(self, ctx: Context, base_fit: RefitResult) -> Localised:
@@ -300,6 +307,19 @@ class GapDiagnosis:
         rms_b = channel_rms(ctx.data, base_ho)
         sig = [f for f in first.findings if f.significant]
         winners, unclaimed = candidates_that_explain(self.settings, rnd.scores, sig, ctx.colour)
+        first, winners, aside = self.set_aside(ctx, first, winners, own_evidence=not sig)
+        if aside and not winners:
+            unclaimed = None
+        d = self._decide_named(ctx, first, winners, sig, unclaimed, rms_b)
+        if aside:
+            d.verdict["set_aside"] = {k.name: k.to_dict() for k in aside}
+            d.verdict["reason"] += "; set aside: " + "; ".join(f"{k.name}: {k.reason}" for k in aside)
+        return d
+
+    def _decide_named(self, ctx: Context, first: Localised, winners: Sequence[CandidateScore],
+                      sig: Sequence[Finding], unclaimed: CandidateScore | None, rms_b: Mapping[str, float]) -> Decision:
+        """The verdict once the candidates that may be named are known."""
+        rnd = first.round
         if winners:
             return self.name_winner(ctx, first, winners)
         if sig:
@@ -309,6 +329,43 @@ class GapDiagnosis:
             return Decision(verdict, shrink, rnd.scores, sindy=sparse_hint(ctx.data, first.residuals))
         verdict, shrink = none_verdict(unclaimed, rms_b)
         return Decision(verdict, shrink, rnd.scores)
+
+    def set_aside(self, ctx: Context, first: Localised, winners: Sequence[CandidateScore],
+                  own_evidence: bool) -> tuple[Localised, list[CandidateScore], list[Any]]:
+        """The winners whose evidence holds against what the base is unsure of: not one
+        run's misfit (:func:`ftbsysid.gap.isolation.check_isolation`) and not a change of
+        the static table within its uncertainty (:func:`ftbsysid.gap.tablemodes.check_table`);
+        the round with the others no longer qualifying (their ``note`` says why), and the
+        failed checks."""
+        from ftbsysid.gap.isolation import check_isolation
+        from ftbsysid.gap.tablemodes import check_table, mode_sensitivity, region_table_modes
+
+        rnd = first.round
+        base_ho = rnd.held.get(None, {})
+        aside, keep, tm = [], [], None
+        for c in winners:
+            chk = check_isolation(self.settings, ctx.data, ctx.tables, first.base, rnd.full[c.name], c, base_ho,
+                                  rnd.held.get(c.name, {}), set(rnd.affected[c.name]), ctx.colour, ctx.executor)
+            if (chk is None or chk.passed) and ctx.db is not None:
+                if tm is None:
+                    ctx.say("the static table's uncertainty beside the candidates")
+                    tm = mode_sensitivity(ctx.data, ctx.tables, first.base, region_table_modes(ctx.db, ctx.data))
+                if tm.n_modes:
+                    chk = check_table(self.settings, ctx.data, ctx.tables, tm, first.base, rnd.full[c.name], c,
+                                      ctx.colour, own_evidence)
+            if chk is not None and not chk.passed:
+                aside.append(chk)
+            else:
+                keep.append(c)
+        if not aside:
+            return first, list(winners), []
+        out = {k.name: k for k in aside}
+        scores = [replace(c, qualifies=False, note=out[c.name].reason) if c.name in out else c for c in rnd.scores]
+        scores.sort(key=lambda c: (not c.qualifies, -c.heldout_gain))
+        scores = [replace(c, rank=i + 1) for i, c in enumerate(scores)]
+        by_name = {c.name: c for c in scores}
+        rnd = replace(rnd, scores=scores)
+        return replace(first, round=rnd), [by_name[c.name] for c in keep], aside
 
     def name_winner(self, ctx: Context, first: Localised, winners: Sequence[CandidateScore]) -> Decision:
         """The verdict naming ``winners[0]``, its ties, and the second round on top of it."""
