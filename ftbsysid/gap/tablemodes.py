@@ -113,7 +113,8 @@ def mode_sensitivity(data: GapData, tables: StaticTables, fit: RefitResult, mode
     r0 = residuals_by_run(data, tables, fit)
     runs = tuple(r0)
     cols = []
-    for m in modes:
+    # a mode of another grid than the tables' (tables given apart from the database) cannot be added
+    for m in (m for m in modes if np.shape(m.M_phi) == tables.M_phi.shape):
         t = StaticTables(tables.phi, tables.gamma, tables.cmu, tables.M_phi + MODE_STEP * np.asarray(m.M_phi),
                          tables.M_gamma + MODE_STEP * np.asarray(m.M_gamma))
         # the residual is data - model: its change is minus the model's
