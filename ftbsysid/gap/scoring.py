@@ -79,13 +79,13 @@ def gap_closed(data: GapData, before: Mapping[str, np.ndarray], after: Mapping[s
     ``after`` removes in ``channel`` (the leading finding's; 0 where it has no excess),
     and that channel.
 
-    Without a channel, the one where ``after`` lowers the held-out sum of squares most
-    significantly (``(ss_b - ss_a) / sqrt(n)``): the channel where the candidate acts.
-    The figure is the rms's, so a candidate that leaves the rms where it was reports 0
-    however many tests say it changed something elsewhere."""
+    Without a channel, the one with an excess where ``after`` lowers the held-out sum of
+    squares most significantly (``(ss_b - ss_a) / sqrt(n)``): the channel where the
+    candidate acts on a gap. The figure is the rms's, so a candidate that leaves the rms
+    where it was reports 0 however many tests say it changed something elsewhere."""
     sums = channel_sums(data, before, after)
     if channel is None:
-        drops = {ch: (b - a) / math.sqrt(n) for ch, (b, a, n) in sums.items() if n}
+        drops = {ch: (b - a) / math.sqrt(n) for ch, (b, a, n) in sums.items() if n and b > n}
         channel = max(drops, key=drops.get) if drops else None
     if channel is None or channel not in sums:
         return 0.0, channel

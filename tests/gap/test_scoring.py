@@ -78,3 +78,21 @@ def test_a_candidate_that_halves_the_excess_closes_half_of_it():
     assert gap_closed(_data(), _split(before), _split((e + 1.2 * m)[:, None]), "phi")[0] == pytest.approx(-0.44)
     assert gap_closed(_data(), _split(e[:, None]), _split(0.9 * e[:, None]), "phi")[0] == 0.0
     assert excess_shrink(100.0, 90.0, 100) is None
+
+
+def test_without_a_leading_channel_the_channel_is_one_with_a_gap():
+    """Channel phi below the floor (0.95 e) that the candidate lowers further (0.9 e, the
+    largest drop), channel gamma with an excess (e + m, sum m^2 = 400) it halves: the
+    figure is gamma's 50 %, not phi's (which has nothing to close); nothing has an
+    excess: 0 and no channel."""
+    from ftbsysid.gap.scoring import gap_closed
+
+    rng = np.random.default_rng(5)
+    e = rng.standard_normal((N, 2))
+    e *= np.sqrt(N / np.sum(e ** 2, axis=0))
+    m = _unit_orth(rng, e[:, 1]) * math.sqrt(400 / N)
+    before = np.column_stack([0.95 * e[:, 0], e[:, 1] + m])
+    after = np.column_stack([0.9 * e[:, 0], e[:, 1] + m / math.sqrt(2)])
+    closed, ch = gap_closed(_data(), _split(before), _split(after))
+    assert ch == "gamma" and closed == pytest.approx(0.5, abs=1e-3)
+    assert gap_closed(_data(), _split(before[:, :1]), _split(after[:, :1])) == (0.0, None)
