@@ -41,7 +41,7 @@ def test_cancellation_gravity_is_named_and_closes_the_gap(gravity_campaign, diag
     top = next(f for f in res.findings if f.significant)
     assert top.channel in ("phi", "gamma") and top.ratio > 10
     w = res.candidates[0]
-    assert w.gap_closed > 0.7  # the bench's bar: >= 70 % of the gap above noise
+    assert w.gap_closed > 0.7  # the bench's bar: >= 70 % of the held-out excess above noise in the leading channel
     assert w.rms_after["gamma"] < 2.0 < w.rms_before["gamma"]
     assert res.augmented["parameters"]["dk_G"]["value"] == pytest.approx(dk)
     # one effect in the truth: the second round, on top of the winner, names nothing
