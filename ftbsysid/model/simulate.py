@@ -507,6 +507,8 @@ def simulate_sens_raw(
     stops: np.ndarray,
     kmax: int = 1,
     initial_conditions: bool = True,
+    mode_coef: np.ndarray | None = None,
+    cmu0: np.ndarray | None = None,
 ) -> None:
     """Free runs (no effects) with their forward sensitivities, in one compiled call.
 
@@ -527,8 +529,9 @@ def simulate_sens_raw(
     out : ndarray
         (N_total, 12) outputs.
     sout : ndarray
-        (N_total, len(cols), n_g + 4) (or n_g without initial conditions): d out /d
-        column; columns n_g..n_g+3 are each run's own phi0, gamma0, phi_d0, gamma_d0
+        (N_total, len(cols), n_g + n_m + 4) (or n_g + n_m without initial conditions):
+        d out / d column; columns n_g..n_g+n_m-1 are the coefficients of the table
+        modes ``mode_coef``, the last four each run's own phi0, gamma0, phi_d0, gamma_d0
         with the lags steady at the initial attitude (as :func:`initial_state`).
     stops : ndarray
         int64 (n_runs,) stop indices.
@@ -536,7 +539,21 @@ def simulate_sens_raw(
         Longest RK4 step in grid intervals (1: the grid, as :func:`simulate_raw`; more:
         see ``kernel.simulate_sens_into`` for where long steps are taken and how the
         rows inside them are filled).
+    mode_coef : ndarray, optional
+        (n_m, *packed.coef.shape) packed node data of table modes on the table's axes
+        (``StaticTables.packed().coef`` of each) [N m]: the table of the simulation is
+        ``packed`` plus z_k times mode k, and its columns are d / d z_k at z = the
+        current one (a mode is linear in its coefficient). None: no mode columns.
+    cmu0 : ndarray, optional
+        (n_runs,) blowing at which each run's lags start steady [-]; None: the first
+        sample's.
     """
+    if mode_coef is None:
+        mode_coef = np.zeros((0, *np.shape(packed.coef)))
+    if cmu0 is None:
+        cmu0 = np.asarray(cmu_cat, float)[np.asarray(offsets)[:-1]]
     kernel.simulate_sens_batch(theta, packed.phi, packed.gamma, packed.cmu, packed.coef, packed.k0,
                                 t_cat, cmu_cat, offsets, x0s, int(kmax), vary,
-                                4 if initial_conditions else 0, cols, out, sout, stops)
+                                4 if initial_conditions else 0, cols, out, sout, stops,
+                                np.ascontiguousarray(mode_coef, dtype=float),
+                                np.ascontiguousarray(cmu0, dtype=float))

@@ -44,7 +44,7 @@ def test_rotation_keeps_the_prior_and_refines_what_the_data_see():
     J[:, 1, :] = 3.0 * np.outer(rng.standard_normal(N), b)
     prob = _Linear(J, n_z=4)
     x = np.concatenate([[1.0, 2.0, 3.0], rng.standard_normal(4), [0.1, 0.2]])
-    rotated, r, x_rot, info = informed_rotation(prob, x, modes)
+    rotated, r, x_rot, info, _ = informed_rotation(prob, x, modes)
     assert r == 2 and info["largest_propagated"] < LIS_THRESHOLD
     # the prior is kept: same node covariance from the rotated modes
     M = np.stack([np.concatenate([p.ravel(), g.ravel()]) for p, g in modes], axis=1)

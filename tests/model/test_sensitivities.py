@@ -59,15 +59,27 @@ def case(tables):
     return (p, *concat_runs(runs))
 
 
-def _run(th, tables, t_cat, c_cat, off, x0s, kmax=1, vary=(), cols=ALL_COLS, ic=False):
+def _run(th, tables, t_cat, c_cat, off, x0s, kmax=1, vary=(), cols=ALL_COLS, ic=False, modes=()):
     n = t_cat.size
     v = np.array([PACKED_NAMES.index(k) for k in vary], np.int64)
     out = np.empty((n, 12))
-    sout = np.empty((n, cols.size, v.size + (4 if ic else 0)))
+    sout = np.empty((n, cols.size, v.size + len(modes) + (4 if ic else 0)))
     stops = np.empty(len(off) - 1, np.int64)
+    mc = np.stack([m.packed().coef for m in modes]) if modes else None
     simulate_sens_raw(th, tables.packed(), t_cat, c_cat, off, x0s, v, cols, out, sout, stops, kmax=kmax,
-                      initial_conditions=ic)
+                      initial_conditions=ic, mode_coef=mc)
     return out, sout, stops
+
+
+def _mode_fields():
+    """Two table modes [N m]: one of the unblown surface with a cross term, one only in
+    the blowing increments (it acts through the zeta lags alone)."""
+    def a(p, g, c):
+        return 0.01 * np.cos(2 * p) * (1 + g), -0.02 * p * g + 0.005 * np.sin(4 * g)
+
+    def b(p, g, c):
+        return (0.3 + p) * c, (1.0 - 2.0 * g * g) * c
+    return a, b
 
 
 def test_one_interval_steps_are_the_simulator(tables, case) -> None:
@@ -125,6 +137,42 @@ def test_sensitivities_match_central_differences(tables, case, kmax: int) -> Non
             scale = np.abs(fd).max(axis=0)
             err = np.abs(S[a:b, :, len(VARY) + k] - fd).max(axis=0)
             assert np.all(err <= 1e-6 * scale + 1e-300), (r, k, err / np.maximum(scale, 1e-300))
+
+
+@pytest.mark.parametrize("kmax", [1, 4])
+def test_table_mode_sensitivities_match_central_differences(tables, case, kmax: int) -> None:
+    """The columns of table modes (between the parameters' and the initial conditions')
+    against central differences of the simulation on the table moved by +-h times the
+    mode, its lags started steady on the moved table (as the free fit starts them).
+
+    Same tolerance as the parameters' (1e-6 of each column's largest sensitivity, the
+    exact derivative of the discrete map agreeing to ~1e-8); a mode missing from the
+    lags' initial values or their forcing, or interpolated at the wrong blowing,
+    is wrong by order 1. The other columns do not change when modes are added."""
+    p, t_cat, c_cat, off, x0s = case
+    th = pack_params(p)
+    modes = [StaticTables.from_function(f, tables.phi, tables.gamma, tables.cmu) for f in _mode_fields()]
+    _, S0, _ = _run(th, tables, t_cat, c_cat, off, x0s, kmax=kmax, vary=VARY[:3], ic=True)
+    _, S, stops = _run(th, tables, t_cat, c_cat, off, x0s, kmax=kmax, vary=VARY[:3], ic=True, modes=modes)
+    np.testing.assert_array_equal(S[:, :, :3], S0[:, :, :3])
+    np.testing.assert_array_equal(S[:, :, 3 + len(modes):], S0[:, :, 3:])
+    h = 1e-5  # the differences' truncation error falls as h^2: 1e-7 of the scale at 1e-4 (measured)
+    for k, m in enumerate(modes):
+        ys = []
+        for sgn in (1.0, -1.0):
+            moved = StaticTables(tables.phi, tables.gamma, tables.cmu, tables.M_phi + sgn * h * m.M_phi,
+                                 tables.M_gamma + sgn * h * m.M_gamma)
+            x = x0s.copy()
+            for r in range(len(off) - 1):
+                x[r, :8] = initial_state(p, moved, *x0s[r, :4], cmu0=c_cat[off[r]])
+            y, _, st = _run(th, moved, t_cat, c_cat, off, x, kmax=kmax)
+            assert np.array_equal(st, stops)
+            ys.append(y)
+        fd = (ys[0] - ys[1]) / (2 * h)
+        scale = np.abs(fd).max(axis=0)
+        assert np.all(scale[[0, 1, 6, 7, 8, 9]] > 0), k
+        err = np.abs(S[:, :, 3 + k] - fd).max(axis=0)
+        assert np.all(err <= 1e-6 * scale + 1e-300), (k, err / np.maximum(scale, 1e-300))
 
 
 def test_selected_columns(tables, case) -> None:

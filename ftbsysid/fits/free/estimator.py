@@ -254,10 +254,11 @@ class FreeFit:
         return P
 
     def _problem(self, data: list[FreeRunData], tables: StaticTables, theta: np.ndarray, vary: list[int],
-                 modes: Sequence[Any], n_z: int) -> OutputErrorProblem:
-        """The output-error problem of this fit on ``modes`` (the first ``n_z`` fitted)."""
+                 modes: Sequence[Any], n_z: int, mode_coef: Sequence[np.ndarray] | None = None) -> OutputErrorProblem:
+        """The output-error problem of this fit on ``modes`` (the first ``n_z`` fitted;
+        ``mode_coef`` their packed node data when known)."""
         return OutputErrorProblem(data, tables, theta, vary, self.outputs, modes, n_z, _effects_array(self.effects),
-                                  self.clock_offsets)
+                                  self.clock_offsets, mode_coef=mode_coef)
 
     def _set_up(self, data: list[FreeRunData], tables: StaticTables, P: Any, modes: tuple[Any, ...],
                 n_lead: int | None) -> _Fitting:
@@ -278,14 +279,16 @@ class FreeFit:
         f = fitting
         starts = start_points(f.x0, f.names, f.bounds, self.starts, self.params or (), self.seed)
         fitting.found, fitting.iterations = minimise(
-            lambda data: self._problem(data, f.tables, f.theta, f.vary, f.modes, f.prob.n_z), f.prob, starts,
+            lambda data: self._problem(data, f.tables, f.theta, f.vary, f.modes, f.prob.n_z, f.prob.mode_coef),
+            f.prob, starts,
             self.horizons, f.bounds, self.max_nfev)
 
     def _refine_informed(self, fitting: _Fitting) -> None:
         """Refit with the table directions these runs inform refined, not the largest."""
         f = fitting
         ref = refit_informed(f.prob, f.sol, f.modes, f.bounds, 2 * self.max_nfev,
-                             lambda modes, n_z: self._problem(f.data, f.tables, f.theta, f.vary, modes, n_z))
+                             lambda modes, n_z, coef: self._problem(f.data, f.tables, f.theta, f.vary, modes, n_z,
+                                                                    coef))
         if ref is None:
             return
         sol, fitting.prob, fitting.modes, _, fitting.bounds, fitting.lis_info = ref

@@ -8,13 +8,14 @@ would otherwise dominate.
 
 Without dynamic effects (the normal case) the model is RK4 with steps of up to
 ``KMAX`` sample intervals where the input is constant (outputs in between by cubic
-Hermite interpolation), and the Jacobian of the globals and of every run's initial
-conditions comes from the forward sensitivities integrated in the same compiled pass
-(:func:`ftbsysid.model.simulate.simulate_sens_raw`: exact derivatives of the discrete
-solution). With effects (gap diagnosis) the model is RK4 on the sample grid and the
-Jacobian finite differences in batches. The table modes are differenced in both cases,
-by linear combination of the packed table coefficients (the Hermite coefficients are
-linear in the node values).
+Hermite interpolation), and the Jacobian of the globals, of the table modes and of
+every run's initial conditions comes from the forward sensitivities integrated in the
+same compiled pass (:func:`ftbsysid.model.simulate.simulate_sens_raw`: exact
+derivatives of the discrete solution; a mode is linear in its coefficient, so its
+column is a variational equation forced by the mode's moments). With effects (gap
+diagnosis) the model is RK4 on the sample grid and the Jacobian finite differences in
+batches, the table modes by linear combination of the packed table coefficients (the
+Hermite coefficients are linear in the node values).
 """
 
 from __future__ import annotations
@@ -89,11 +90,16 @@ class OutputErrorProblem:
         Kernel array of the unmodelled effects in the model.
     clock_offsets : bool
         Fit a time offset per run of the suspension channels.
+    mode_coef : sequence of ndarray, optional
+        The modes' packed node data (``StaticTables.packed().coef`` of each) when known
+        (another problem on the same modes, or a linear combination of known ones):
+        packing is the costly part of setting a problem up.
     """
 
     def __init__(self, data: list[FreeRunData], tables: StaticTables, theta: np.ndarray,
                  vary: list[int], outputs: Sequence[str], modes: Sequence[Any], n_z: int,
-                 eff: np.ndarray, clock_offsets: bool = False) -> None:
+                 eff: np.ndarray, clock_offsets: bool = False,
+                 mode_coef: Sequence[np.ndarray] | None = None) -> None:
         self.data = data
         self.tables = tables
         self.theta0 = theta.copy()
@@ -104,9 +110,14 @@ class OutputErrorProblem:
         self.pk = pk
         self._coef0: np.ndarray | None = None  # copied only when a table mode is fitted
         self.modes = [StaticTables(tables.phi, tables.gamma, tables.cmu, *mode_arrays(m)) for m in modes]
-        # packed once: every Jacobian steps each mode, and packing is the costly part
-        self.mode_packed = [m.packed() for m in self.modes]
-        self.mode_coef = [np.array(m.coef) for m in self.mode_packed]
+        if mode_coef is None or len(mode_coef) != len(self.modes):
+            mode_coef = [m.packed().coef for m in self.modes]
+        # packed once: every Jacobian needs the modes, and packing is the costly part
+        self.mode_coef = [np.asarray(c, float) for c in mode_coef]
+        self.mode_packed = [PackedTables(pk.phi, pk.gamma, pk.cmu, c, pk.k0) for c in self.mode_coef]
+        self._cmu0 = np.array([d.cmu0 for d in data], float)
+        self._stack_key: tuple[int, ...] | None = None
+        self._stack = np.zeros(0)
         self.n_z = n_z  # fitted modes (the first n_z)
         self.eff = eff
         self.t_cat = np.ascontiguousarray(np.concatenate([d.t for d in data]))
@@ -274,23 +285,35 @@ class OutputErrorProblem:
         return int(max(1, min(self.kmax, math.floor(hmax / self._h + 1e-9))))
 
     def sens_pass(self, th: np.ndarray, pk: PackedTables, x0s: np.ndarray, sens: bool = True,
-                   kmax: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   kmax: int | None = None, modes: Sequence[int] = ()) -> tuple[np.ndarray, np.ndarray]:
         """One compiled pass over all runs: outputs (N_total, no) and, with ``sens``, their
-        derivatives (N_total, no, n_g + 4) by the globals and each run's own initial
-        conditions (:func:`ftbsysid.model.simulate.simulate_sens_raw`)."""
+        derivatives (N_total, no, n_g + len(modes) + 4) by the globals, the coefficients
+        of the table modes ``modes`` and each run's own initial conditions
+        (:func:`ftbsysid.model.simulate.simulate_sens_raw`); without ``sens`` only the
+        modes' columns (none by default)."""
         n = self.t_cat.size
         out = np.empty((n, kernel.N_OUT))
         vary = self._vary if sens else self._vary[:0]
-        sout = np.empty((n, self.no, vary.size + (N_NUISANCE if sens else 0)))
+        mc = self._mode_stack(modes) if len(modes) else None
+        sout = np.empty((n, self.no, vary.size + len(modes) + (N_NUISANCE if sens else 0)))
         stops = np.empty(self.n_runs, np.int64)
         simulate_sens_raw(th, pk, self.t_cat, self.c_cat, self.offsets, np.ascontiguousarray(x0s), vary,
                           self._cols, out, sout, stops, kmax=self.step_intervals(th) if kmax is None else kmax,
-                          initial_conditions=sens)
-        if sens:
+                          initial_conditions=sens, mode_coef=mc, cmu0=self._cmu0)
+        if sens or len(modes):
             self.nsens += 1
         else:
             self.nfev += 1
         return out[:, self.cols], sout
+
+    def _mode_stack(self, modes: Sequence[int]) -> np.ndarray:
+        """The packed node data of ``modes`` stacked for the kernel (the last stack kept:
+        every Jacobian asks for the same fitted modes)."""
+        key = tuple(int(k) for k in modes)
+        if self._stack_key != key:
+            self._stack = np.stack([self.mode_coef[k] for k in key])
+            self._stack_key = key
+        return self._stack
 
     def _model(self, th: np.ndarray, pk: PackedTables, x0s: np.ndarray) -> np.ndarray:
         """The fit's model outputs (N_total, no): RK4 on the sample grid, or, without
@@ -323,14 +346,15 @@ class OutputErrorProblem:
         r = ((self.y - self.outputs(x)) * self.w).ravel()
         return np.concatenate([r, self.prior_residuals(x)]) if self.n_z or self.n_s else r
 
-    def sensitivities(self, x: np.ndarray, steps: np.ndarray, central: bool = False) -> np.ndarray:
-        """d(model output)/dx, unweighted, (N_total, no, n_x).
+    def sensitivities(self, x: np.ndarray, steps: np.ndarray, central: bool = False,
+                      out: np.ndarray | None = None) -> np.ndarray:
+        """d(model output)/dx, unweighted, (N_total, no, n_x) (into ``out``, zeros of
+        that shape, when given).
 
-        Without dynamic effects: the globals and initial conditions from the forward
-        sensitivities of one compiled pass (``steps`` and ``central`` do not matter for
-        them), the table modes by forward differences. With effects: all by finite
-        differences (central with ``central``), the globals in one batched call and the
-        initial conditions run by run.
+        Without dynamic effects: the globals, table modes and initial conditions from the
+        forward sensitivities of one compiled pass (``steps`` and ``central`` do not
+        matter). With effects: all by finite differences (central with ``central``), the
+        globals in one batched call and the initial conditions run by run.
 
         The clock shift of the outputs is a fraction of a sample, so its effect on the
         other sensitivities is second order and left out.
@@ -338,9 +362,9 @@ class OutputErrorProblem:
         th, ic, z = self.split(x)
         pk = self.packed(z)
         x0s = self.x0s(ic, z)
-        S = np.zeros((self.t_cat.size, self.no, self.n_x))
+        S = np.zeros((self.t_cat.size, self.no, self.n_x)) if out is None else out
         if self.analytic():
-            base = self._forward_sensitivities(S, th, pk, x0s, ic, steps)
+            base = self._forward_sensitivities(S, th, pk, x0s)
         else:
             base = self._difference_sensitivities(S, th, pk, x0s, ic, z, steps, central)
         if self.n_s:
@@ -352,20 +376,18 @@ class OutputErrorProblem:
                 S[a:b, self.shift_cols, self.i_s + r] = dy[a:b]
         return S
 
-    def _forward_sensitivities(self, S: np.ndarray, th: np.ndarray, pk: PackedTables, x0s: np.ndarray,
-                               ic: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    def _forward_sensitivities(self, S: np.ndarray, th: np.ndarray, pk: PackedTables,
+                               x0s: np.ndarray) -> np.ndarray:
         """Fill S from one forward-sensitivity pass (exact derivatives of the discrete
-        solution: no step, no difference error) and the modes by forward differences;
-        returns the model outputs."""
-        base, so = self.sens_pass(th, pk, x0s)
+        solution: no step, no difference error); returns the model outputs."""
+        base, so = self.sens_pass(th, pk, x0s, modes=range(self.n_z))
+        n_gz = self.n_g + self.n_z
         S[:, :, : self.n_g] = so[:, :, : self.n_g]
+        S[:, :, self.i_z: self.i_s] = so[:, :, self.n_g: n_gz]
         for r in range(self.n_runs):
             a, b = self.offsets[r], self.offsets[r + 1]
             j = self.n_g + N_NUISANCE * r
-            S[a:b, :, j: j + N_NUISANCE] = so[a:b, :, self.n_g:]
-        for k in range(self.n_z):
-            j = self.i_z + k
-            S[:, :, j] = (self._model(th, *self.mode_step(pk, x0s, ic, k, steps[j])) - base) / steps[j]
+            S[a:b, :, j: j + N_NUISANCE] = so[a:b, :, n_gz:]
         return base
 
     def _difference_sensitivities(self, S: np.ndarray, th: np.ndarray, pk: PackedTables, x0s: np.ndarray,
@@ -412,11 +434,13 @@ class OutputErrorProblem:
 
     def mode_sensitivities(self, x: np.ndarray, k_modes: Sequence[int], step: float = 1.0) -> np.ndarray:
         """d(output)/dz_k for table modes k that are not fitted (central differences of
-        +-1 prior sigma), (N_total, no, len(k_modes))."""
+        +-``step`` prior sigma, a secant over the prior's range: the exact derivative of
+        ``sens_pass(modes=...)`` misses what a stop reached earlier or later does),
+        (N_total, no, len(k_modes))."""
         th, ic, z = self.split(x)
-        S = np.zeros((self.t_cat.size, self.no, len(k_modes)))
         pk = self.packed(z)
         x0s = self.x0s(ic, z)
+        S = np.zeros((self.t_cat.size, self.no, len(k_modes)))
         for i, k in enumerate(k_modes):
             ys = [self._model(th, *self.mode_step(pk, x0s, ic, k, sgn * step)) for sgn in (1.0, -1.0)]
             S[:, :, i] = (ys[0] - ys[1]) / (2 * step)
@@ -426,13 +450,15 @@ class OutputErrorProblem:
         """Jacobian of ``residual``: central differences by default, because the valley
         of these fits is narrow (correlations above 0.99) and forward-difference errors
         stall the optimiser short of the minimum."""
-        S = self.sensitivities(x, steps, central=central)
-        J = -(S * self.w[:, :, None]).reshape(-1, self.n_x)
-        if self.n_z or self.n_s:
-            Jp = np.zeros((self.n_z + self.n_s, self.n_x))
-            Jp[np.arange(self.n_z), self.i_z + np.arange(self.n_z)] = 1.0
-            Jp[self.n_z + np.arange(self.n_s), self.i_s + np.arange(self.n_s)] = 1.0 / self.s_prior
-            J = np.vstack([J, Jp])
+        n_data = self.t_cat.size * self.no
+        # one buffer for the data rows and the prior rows: the Jacobian is large and
+        # every copy of it costs as much as a simulation
+        J = np.zeros((n_data + self.n_z + self.n_s, self.n_x))
+        S = J[:n_data].reshape(self.t_cat.size, self.no, self.n_x)
+        self.sensitivities(x, steps, central=central, out=S)
+        S *= -self.w[:, :, None]
+        J[n_data + np.arange(self.n_z), self.i_z + np.arange(self.n_z)] = 1.0
+        J[n_data + self.n_z + np.arange(self.n_s), self.i_s + np.arange(self.n_s)] = 1.0 / self.s_prior
         return J
 
     def per_run(self, arr: np.ndarray) -> list[np.ndarray]:

@@ -111,8 +111,9 @@ def informed_rotation(prob: OutputErrorProblem, x: np.ndarray,
     Returns
     -------
     tuple or None
-        ``(rotated modes, n refined, x in the rotated coordinates, info)``; None when
-        the sensitivities are not finite.
+        ``(rotated modes, n refined, x in the rotated coordinates, info, Vt)`` with Vt
+        the rotation (rotated mode k = sum_j Vt[k, j] mode j); None when the
+        sensitivities are not finite.
     """
     K = len(modes)
     Sz = prob.mode_sensitivities(x, range(K))
@@ -134,7 +135,7 @@ def informed_rotation(prob: OutputErrorProblem, x: np.ndarray,
     x_rot = np.concatenate([x[: prob.i_z], zeta[:r], x[prob.i_s:]])
     info = {"informed_directions": r, "singular_values": [float(v) for v in sv[: max(r, 10)]],
             "largest_propagated": float(sv[r]) if r < sv.size else 0.0}
-    return rotated, r, x_rot, info
+    return rotated, r, x_rot, info, Vt
 
 
 def right_singular(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -171,7 +172,9 @@ def refit_informed(prob: OutputErrorProblem, sol: Any, modes: Sequence[Any], bou
     max_nfev : int
         Iteration limit of the refit.
     make_problem : callable
-        ``make_problem(modes, n_z)``: the problem on other modes.
+        ``make_problem(modes, n_z, mode_coef)``: the problem on other modes (with
+        their packed node data, the rotation of ``prob``'s: packing is linear in the
+        node values).
 
     Returns
     -------
@@ -182,9 +185,12 @@ def refit_informed(prob: OutputErrorProblem, sol: Any, modes: Sequence[Any], bou
     rot = informed_rotation(prob, sol.x, modes)
     if rot is None:
         return None
-    modes, n_z, x_rot, info = rot
+    modes, n_z, x_rot, info, Vt = rot
     z_scale = 1.0 / np.maximum(1.0, np.asarray(info["singular_values"][:n_z], float))
-    prob = make_problem(modes, n_z)
+    C = np.stack(prob.mode_coef)
+    with blas_limited():
+        coef = (Vt @ C.reshape(C.shape[0], -1)).reshape(C.shape)
+    prob = make_problem(modes, n_z, list(coef))
     bounds = bounds.with_modes(prob.i_z, z_scale, prob.n_s)
     sol = solve(prob, x_rot, bounds, max_nfev, ftol=LIS_FTOL)
     info["refit_iterations"] = int(sol.njev or 0)

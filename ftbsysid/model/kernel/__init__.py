@@ -25,7 +25,7 @@ from .layout import (
 )
 from .interp import (
     cmu_weights, eval_points, eval_table, hermite_basis, hermite_patch, hermite_patch3,
-    table_grad,
+    mode_values, table_grad,
 )
 from .rhs import (
     at_stop, attitude, input_at, rhs, rhs_free, 
@@ -47,7 +47,7 @@ __all__ = [
     "P_D_GD", "P_D_GDD", "P_D_PD", "P_GAMMA_LIMIT", "P_I_A", "P_I_MX", "P_I_MXZ", "P_I_MY",
     "P_I_MZ", "P_K_G", "P_K_T", "P_PHI_LIMIT", "P_TAU_GAMMA", "P_TAU_L", "P_TAU_N",
     "P_TAU_PHI", "cmu_weights", "eval_points", "eval_table", "hermite_basis",
-    "hermite_patch", "hermite_patch3", "table_grad", "at_stop", "attitude", "input_at",
+    "hermite_patch", "hermite_patch3", "mode_values", "table_grad", "at_stop", "attitude", "input_at",
     "rhs", "rhs_free", "history_at", "rk4_update", "simulate_batch",
     "simulate_into", "stage_point", "store_row", "clamp_sens", "hermite_weights",
     "sens_stage", "simulate_sens_batch", "simulate_sens_into", "store_sens",

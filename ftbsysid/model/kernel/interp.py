@@ -174,3 +174,31 @@ def table_grad(pax, gax, cax, coef, k0, p, g, c, tg):
                                 ga0, ga1, gb0, gb1, gd0, gd1, ge0, ge1)
             tg[2 + q, 0] = (1.0 - w) * vp + w * up - ap
             tg[2 + q, 1] = (1.0 - w) * vg + w * ug - ag
+
+
+@njit(cache=True)
+def mode_values(pax, gax, cax, mcoef, k0, p, g, c, mv):
+    """(M_phi^AS, M_gamma^AS, F1, F2) of every table mode at (p, g, c) into ``mv``
+    (n_modes, 4) [N m]; ``mcoef`` (n_modes, ...) stacks the modes' packed node data on
+    the table's axes, so the interpolation weights are computed once for all of them
+    (the values :func:`eval_table` gives for each)."""
+    i0, i1, pa0, pa1, pb0, pb1, _, _, _, _ = hermite_basis(pax, p)
+    j0, j1, ga0, ga1, gb0, gb1, _, _, _, _ = hermite_basis(gax, g)
+    k, kk, w = cmu_weights(cax, c)
+    no_blowing = k == k0 and w == 0.0
+    for m in range(mcoef.shape[0]):
+        cf = mcoef[m]
+        for q in range(2):
+            a = hermite_patch(cf, k0, q, i0, i1, j0, j1, pa0, pa1, pb0, pb1, ga0, ga1, gb0, gb1)
+            mv[m, q] = a
+            if no_blowing:
+                mv[m, 2 + q] = 0.0
+            elif k == kk:
+                mv[m, 2 + q] = hermite_patch(cf, k, q, i0, i1, j0, j1, pa0, pa1, pb0, pb1,
+                                             ga0, ga1, gb0, gb1) - a
+            else:
+                v = ((1.0 - w) * hermite_patch(cf, k, q, i0, i1, j0, j1, pa0, pa1, pb0, pb1,
+                                               ga0, ga1, gb0, gb1)
+                     + w * hermite_patch(cf, kk, q, i0, i1, j0, j1, pa0, pa1, pb0, pb1,
+                                         ga0, ga1, gb0, gb1))
+                mv[m, 2 + q] = v - a

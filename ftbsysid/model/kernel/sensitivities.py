@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 
 from .integrate import rk4_update, stage_point, store_row
-from .interp import eval_table, table_grad
+from .interp import eval_table, mode_values, table_grad
 from .layout import (
     MODE_FREE,
     MODE_STOPPED,
@@ -184,12 +184,16 @@ def _moment_sens(dmp, dpd, dgd, dl1, dl2, dz1, dz2, dpdd, dgdd, dm1, dm2):
 
 
 @njit(cache=True)
-def sens_stage(th, pax, gax, cax, coef, k0, x, cmu, mode, S, vary, n_g, aux, dS, daux, want_aux, tg):
+def sens_stage(th, pax, gax, cax, coef, k0, x, cmu, mode, S, vary, n_g, aux, dS, daux, want_aux, tg,
+               mcoef, mv):
     """Derivative of the state derivative along the sensitivity columns ``S`` (8, nc):
     dS = F_x S + F_p (the F_p part only in the first ``n_g`` columns, parameter
     ``vary[j]`` for column j). ``aux`` holds phi_dd, gamma_dd of the same stage from
     :func:`rhs`. With ``want_aux`` also daux (4, nc): d(phi_dd, gamma_dd, M_phi_A,
-    M_gamma_A). Free or stopped mode, no effects; ``tg`` (4, 2) is workspace."""
+    M_gamma_A). Columns n_g .. n_g + n_m - 1 are the table modes ``mcoef`` (n_m, ...):
+    a mode enters only through the lags' inputs, so its direct term is its moments at
+    the stage point over the lag times. Free or stopped mode, no effects; ``tg`` (4, 2)
+    and ``mv`` (n_m, 4) are workspace."""
     free = mode == MODE_FREE
     pd = x[2] if free else 0.0
     gd = x[3] if free else 0.0
@@ -204,12 +208,20 @@ def sens_stage(th, pax, gax, cax, coef, k0, x, cmu, mode, S, vary, n_g, aux, dS,
     pdd = aux[0]
     gdd = aux[1]
     pt = _motion_partials(th, x[0], pd, gd)
+    n_m = mcoef.shape[0]
+    if n_m:
+        mode_values(pax, gax, cax, mcoef, k0, x[0], x[1], cmu, mv)
     for j in range(S.shape[1]):
         dphi, dgam, dpd, dgd = S[0, j], S[1, j], S[2, j], S[3, j]
         dl1, dl2, dz1, dz2 = S[4, j], S[5, j], S[6, j], S[7, j]
         pi = vary[j] if j < n_g else -1
         dS[4, j], dS[5, j], dS[6, j], dS[7, j] = _lag_sens(pi, dphi, dgam, dl1, dl2, dz1, dz2,
                                                            tgv, taus, lag_in)
+        if j >= n_g and j < n_g + n_m:
+            dS[4, j] += mv[j - n_g, 0] / taus[0]
+            dS[5, j] += mv[j - n_g, 1] / taus[1]
+            dS[6, j] += mv[j - n_g, 2] / taus[2]
+            dS[7, j] += mv[j - n_g, 3] / taus[3]
         dr1, dr2, da11, da12, da22, dm1, dm2 = _direct_terms(pi, pd, gd, pdd, gdd, pt)
         if free:
             dpdd, dgdd = _accel_sens(pt, dphi, dpd, dgd, dl1, dl2, dz1, dz2, pdd, gdd,
@@ -321,13 +333,13 @@ def _reaches_stop(xa, x, kk, hs, plim, glim):
 
 @njit(cache=True, inline="always")
 def _first_stage(th, pax, gax, cax, coef, k0, eff0, x, c, m, S, vary, n_g, k1, aux, d1, daux, tg,
-                 cols, row, out, sout):
+                 cols, row, out, sout, mcoef, mv):
     """Stage 1 at grid row ``row`` (also the next step's first stage): k1, aux and d1,
     and the outputs and their sensitivities of that row."""
     rhs(th, pax, gax, cax, coef, k0, eff0, x, c, m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
         0.0, 0.0, False, k1, aux)
     if S.shape[1]:
-        sens_stage(th, pax, gax, cax, coef, k0, x, c, m, S, vary, n_g, aux, d1, daux, True, tg)
+        sens_stage(th, pax, gax, cax, coef, k0, x, c, m, S, vary, n_g, aux, d1, daux, True, tg, mcoef, mv)
         store_sens(sout, row, S, daux, cols)
     for i in range(4):
         out[row, i] = x[i]
@@ -336,7 +348,7 @@ def _first_stage(th, pax, gax, cax, coef, k0, eff0, x, c, m, S, vary, n_g, k1, a
 
 @njit(cache=True, inline="always")
 def _later_stage(th, pax, gax, cax, coef, k0, eff0, xa, kp, hc, c, m, Sa, dp, vary, n_g,
-                 xs, k, aux_s, Ss, d, daux, tg):
+                 xs, k, aux_s, Ss, d, daux, tg, mcoef, mv):
     """RK4 stage at xs = xa + hc kp (and Ss = Sa + hc dp): k and, with sensitivities, d."""
     stage_point(xs, xa, hc, kp)
     rhs(th, pax, gax, cax, coef, k0, eff0, xs, c, m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
@@ -345,7 +357,8 @@ def _later_stage(th, pax, gax, cax, coef, k0, eff0, xa, kp, hc, c, m, Sa, dp, va
         for i in range(8):
             for j in range(Sa.shape[1]):
                 Ss[i, j] = Sa[i, j] + hc * dp[i, j]
-        sens_stage(th, pax, gax, cax, coef, k0, xs, c, m, Ss, vary, n_g, aux_s, d, daux, False, tg)
+        sens_stage(th, pax, gax, cax, coef, k0, xs, c, m, Ss, vary, n_g, aux_s, d, daux, False, tg,
+                   mcoef, mv)
 
 
 @njit(cache=True, inline="always")
@@ -365,7 +378,7 @@ def _keep_start(x, k1, aux, S, d1, xa, k1a, auxa, Sa, d1a):
 
 @njit(cache=True)
 def _rk4_stages(th, pax, gax, cax, coef, k0, eff0, t, cmu, n, kk, h, m, xa, k1a, Sa, d1a, vary, n_g,
-                x, xs, k2, k3, k4, aux_s, Ss, d2, d3, d4, daux, tg):
+                x, xs, k2, k3, k4, aux_s, Ss, d2, d3, d4, daux, tg, mcoef, mv):
     """Stages 2 to 4 of a step of ``kk`` intervals from row n (stage 1: k1a, d1a at xa,
     Sa) and the new state x; returns the step length hs [s] and hs / 6. One interval
     sees the input's first-order hold, a long one the constant input."""
@@ -378,11 +391,11 @@ def _rk4_stages(th, pax, gax, cax, coef, k0, eff0, t, cmu, n, kk, h, m, xa, k1a,
         cm = cmu[n]
         c4 = cmu[n]
     _later_stage(th, pax, gax, cax, coef, k0, eff0, xa, k1a, hh, cm, m, Sa, d1a, vary, n_g,
-                 xs, k2, aux_s, Ss, d2, daux, tg)
+                 xs, k2, aux_s, Ss, d2, daux, tg, mcoef, mv)
     _later_stage(th, pax, gax, cax, coef, k0, eff0, xa, k2, hh, cm, m, Sa, d2, vary, n_g,
-                 xs, k3, aux_s, Ss, d3, daux, tg)
+                 xs, k3, aux_s, Ss, d3, daux, tg, mcoef, mv)
     _later_stage(th, pax, gax, cax, coef, k0, eff0, xa, k3, hs, c4, m, Sa, d3, vary, n_g,
-                 xs, k4, aux_s, Ss, d4, daux, tg)
+                 xs, k4, aux_s, Ss, d4, daux, tg, mcoef, mv)
     h6 = hs / 6.0
     rk4_update(x, xa, h6, k1a, k2, k3, k4)
     return hs, h6
@@ -427,7 +440,7 @@ def _fill_long_step(out, sout, cols, n, kk, hs, xa, x, k1a, k1, auxa, aux, Sa, S
 
 
 @njit(cache=True)
-def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, cols, out, sout):
+def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, cols, out, sout, mcoef):
     """Free motion (no effects) with RK4 steps of up to ``kmax`` grid intervals, and
     optionally forward sensitivities; fills ``out`` (N, 12); returns the stop index.
 
@@ -441,9 +454,11 @@ def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, 
     linearly; only the end rows have the exact ones.
 
     ``S0`` (8, nc): initial sensitivities (d x0 / d column); columns j < len(vary) are
-    parameter vary[j] (packed index), the rest initial-condition directions (no direct
-    term). ``sout`` (N, len(cols), nc) receives d out[:, cols] / d column. nc = 0:
-    no sensitivities.
+    parameter vary[j] (packed index), the next ``mcoef.shape[0]`` the coefficients of
+    the table modes ``mcoef`` (packed node data on the table's axes, added to ``coef``
+    times the coefficient), the rest initial-condition directions (no direct term).
+    ``sout`` (N, len(cols), nc) receives d out[:, cols] / d column. nc = 0: no
+    sensitivities.
     """
     n_t = t.shape[0]
     nc = S0.shape[1]
@@ -469,6 +484,7 @@ def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, 
     d4 = np.empty((8, nc))
     daux = np.empty((4, nc))
     tg = np.empty((4, 2))
+    mv = np.empty((mcoef.shape[0], 4))
     plim = th[P_PHI_LIMIT]
     glim = th[P_GAMMA_LIMIT]
     eff0 = np.zeros(N_EFFECTS)
@@ -479,7 +495,7 @@ def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, 
         stop = 0
     h = (t[n_t - 1] - t[0]) / (n_t - 1) if n_t > 1 else 1.0
     _first_stage(th, pax, gax, cax, coef, k0, eff0, x, cmu[0], m, S, vary, n_g, k1, aux, d1, daux,
-                 tg, cols, 0, out, sout)
+                 tg, cols, 0, out, sout, mcoef, mv)
     n = 0
     while n < n_t - 1:
         kk = _step_intervals(cmu, n, n_t, kmax)
@@ -487,7 +503,8 @@ def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, 
         _keep_start(x, k1, aux, S, d1, xa, k1a, auxa, Sa, d1a)
         while True:
             hs, h6 = _rk4_stages(th, pax, gax, cax, coef, k0, eff0, t, cmu, n, kk, h, m, xa, k1a, Sa,
-                                 d1a, vary, n_g, x, xs, k2, k3, k4, aux_s, Ss, d2, d3, d4, daux, tg)
+                                 d1a, vary, n_g, x, xs, k2, k3, k4, aux_s, Ss, d2, d3, d4, daux, tg,
+                                 mcoef, mv)
             if kk > 1 and m == MODE_FREE and _reaches_stop(xa, x, kk, hs, plim, glim):
                 kk = 1  # a stop inside the long step: find it on the grid
                 continue
@@ -498,7 +515,7 @@ def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, 
             m = MODE_STOPPED
             stop = nn
         _first_stage(th, pax, gax, cax, coef, k0, eff0, x, cmu[nn], m, S, vary, n_g, k1, aux, d1,
-                     daux, tg, cols, nn, out, sout)
+                     daux, tg, cols, nn, out, sout, mcoef, mv)
         if kk > 1:
             _fill_long_step(out, sout, cols, n, kk, hs, xa, x, k1a, k1, auxa, aux, Sa, S, d1a, d1)
         n = nn
@@ -507,30 +524,41 @@ def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, 
 
 @njit(cache=True)
 def simulate_sens_batch(th, pax, gax, cax, coef, k0, t_cat, cmu_cat, offsets, x0s, kmax, vary,
-                        n_ic, cols, out, sout, stops):
+                        n_ic, cols, out, sout, stops, mcoef, c0s):
     """All runs for one parameter vector, with sensitivities to the parameters
-    ``vary`` (shared columns 0..n_g-1) and, when ``n_ic`` = 4, to the run's own
-    initial phi, gamma, phi_d, gamma_d (columns n_g..n_g+3; the lags start steady at
-    the initial attitude, so their initial sensitivities are the table's slopes there).
-    ``out`` (N_total, 12), ``sout`` (N_total, len(cols), n_g + n_ic), ``stops`` (n_runs,).
+    ``vary`` (shared columns 0..n_g-1), to the coefficients of the table modes ``mcoef``
+    (shared columns n_g..n_g+n_m-1) and, when ``n_ic`` = 4, to the run's own initial
+    phi, gamma, phi_d, gamma_d (the last four columns). The lags start steady at the
+    initial attitude on the blowing ``c0s[r]``, so their initial sensitivities are the
+    table's slopes there and each mode's moments there.
+    ``out`` (N_total, 12), ``sout`` (N_total, len(cols), n_g + n_m + n_ic), ``stops``
+    (n_runs,).
     """
     n_g = vary.shape[0]
-    nc = n_g + n_ic
+    n_m = mcoef.shape[0]
+    i_ic = n_g + n_m
+    nc = i_ic + n_ic
     S0 = np.zeros((8, nc))
     tg = np.empty((4, 2))
+    mv = np.empty((n_m, 4))
     for r in range(offsets.shape[0] - 1):
         a = offsets[r]
         b = offsets[r + 1]
         for i in range(8):
             for j in range(nc):
                 S0[i, j] = 0.0
-        if n_ic:
-            table_grad(pax, gax, cax, coef, k0, x0s[r, 0], x0s[r, 1], cmu_cat[a], tg)
-            for q in range(2):  # phi0, gamma0
-                S0[q, n_g + q] = 1.0
+        if n_m:
+            mode_values(pax, gax, cax, mcoef, k0, x0s[r, 0], x0s[r, 1], c0s[r], mv)
+            for j in range(n_m):
                 for i in range(4):
-                    S0[4 + i, n_g + q] = tg[i, q]
-            S0[2, n_g + 2] = 1.0
-            S0[3, n_g + 3] = 1.0
+                    S0[4 + i, n_g + j] = mv[j, i]
+        if n_ic:
+            table_grad(pax, gax, cax, coef, k0, x0s[r, 0], x0s[r, 1], c0s[r], tg)
+            for q in range(2):  # phi0, gamma0
+                S0[q, i_ic + q] = 1.0
+                for i in range(4):
+                    S0[4 + i, i_ic + q] = tg[i, q]
+            S0[2, i_ic + 2] = 1.0
+            S0[3, i_ic + 3] = 1.0
         stops[r] = simulate_sens_into(th, pax, gax, cax, coef, k0, t_cat[a:b], cmu_cat[a:b], x0s[r],
-                                      kmax, S0, vary, cols, out[a:b], sout[a:b])
+                                      kmax, S0, vary, cols, out[a:b], sout[a:b], mcoef)
