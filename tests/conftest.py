@@ -23,16 +23,38 @@ def _samples(repo: Path) -> Path:
 
 SAMPLES = _samples(REPO)
 
+#: Hypothesis examples per property test in the developer's loop (a ``-m`` expression
+#: with ``not slow``): the full suite runs each test's own count (above 2000 in all),
+#: the loop the same strategies on fewer draws, enough to catch a broken reader at once.
+FAST_LOOP_EXAMPLES = 50
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Leave out the tests marked ``browser`` unless the ``-m`` expression names them (they
     need chromium, which a fresh machine lacks, and a ``-m`` given on the command line
-    replaces the one in ``addopts``); then group and order the tests for the workers."""
-    if "browser" not in (config.getoption("markexpr") or ""):
+    replaces the one in ``addopts``); in the developer's loop cap the property tests'
+    examples; then group and order the tests for the workers."""
+    expr = config.getoption("markexpr") or ""
+    if "browser" not in expr:
         drop = [it for it in items if it.get_closest_marker("browser") is not None]
         if drop:
             config.hook.pytest_deselected(items=drop)
             items[:] = [it for it in items if it.get_closest_marker("browser") is None]
+    if "not slow" in " ".join(expr.split()):
+        _cap_examples(items, FAST_LOOP_EXAMPLES)
     _schedule(items)
+
+
+def _cap_examples(items: list[pytest.Item], n: int) -> None:
+    """At most ``n`` examples for each hypothesis test among ``items`` (its settings
+    object replaced by a child of it; hypothesis reads it when the test runs)."""
+    from hypothesis import settings
+
+    for it in items:
+        fn = getattr(it, "obj", None)
+        own = getattr(fn, "_hypothesis_internal_use_settings", None)
+        if own is not None and own.max_examples > n:
+            fn._hypothesis_internal_use_settings = settings(own, max_examples=n)
 
 
 def _uses_module_fixture(item: pytest.Item) -> bool:

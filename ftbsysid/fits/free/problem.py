@@ -434,8 +434,9 @@ class OutputErrorProblem:
 
     def mode_sensitivities(self, x: np.ndarray, k_modes: Sequence[int], step: float = 1.0) -> np.ndarray:
         """d(output)/dz_k for table modes k that are not fitted (central differences of
-        +-``step`` prior sigma, a secant over the prior's range: the exact derivative of
-        ``sens_pass(modes=...)`` misses what a stop reached earlier or later does),
+        +-``step`` prior sigma: a secant over the prior's range, what the rotation's
+        threshold and the first-order propagation are calibrated on, where the exact
+        derivative of ``sens_pass(modes=...)`` sees only the local slope),
         (N_total, no, len(k_modes))."""
         th, ic, z = self.split(x)
         pk = self.packed(z)
