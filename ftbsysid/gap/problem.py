@@ -21,7 +21,7 @@ from ftbsysid.gap.data import FREE_COLUMNS, GapData
 from ftbsysid.model import StaticTables
 from ftbsysid.model.effects import EFFECTS, Effects, apply_sensor_effects
 from ftbsysid.model.params import PACKED_NAMES
-from ftbsysid.model.simulate import simulate_locked
+from ftbsysid.model.simulate import sensitivities_supported, simulate_locked
 
 __all__ = ["FAST_JAC", "GapProblem", "effect_fields"]
 
@@ -192,7 +192,8 @@ class GapProblem:
             r_step = self.step_residual(th, eff).ravel()
         J = np.zeros((nfree + r_step.size + self.n_s + self.i_a.size, self.n_x))
         J[nfree + r_step.size + self.n_s + np.arange(self.i_a.size), self.i_a] = 1.0 / self.a_sig
-        if self.nf and self.n_g:
+        exact = self.nf > 0 and self._exact_free_columns(J, th, eff, ic, s)
+        if self.nf and self.n_g and not exact:
             thetas = np.repeat(th[None, :], self.n_g, axis=0)
             for j, idx in enumerate(self.vary):
                 thetas[j, idx] += steps[j]
@@ -224,7 +225,7 @@ class GapProblem:
             p = self.prob
             pk = self.pk
             p.eff = eff.kernel_array()
-            for r in range(self.nf):
+            for r in range(self.nf if not exact else 0):
                 a, b = p.offsets[r], p.offsets[r + 1]
                 ra = r_free.reshape(-1, p.no)[a:b]
                 for k in range(4):
@@ -253,3 +254,31 @@ class GapProblem:
                     J[:nfree, self.i_s + r] = Jr.ravel()
                     J[nfree + r_step.size + r, self.i_s + r] = 1.0 / p.s_prior[r]
         return J
+
+    def _exact_free_columns(self, J: np.ndarray, th: np.ndarray, eff: Effects, ic: np.ndarray,
+                            s: np.ndarray) -> bool:
+        """Fill the free runs' columns of the globals and initial conditions from the
+        compiled forward sensitivities (exact derivatives of the same RK4 map on the
+        sample grid, one pass instead of a simulation per column) when the model has no
+        dynamic or sensor effect on (the sensitivities do not model them); False, and
+        nothing filled, otherwise."""
+        p = self.prob
+        ek = eff.kernel_array()
+        if eff.on_sensors or not sensitivities_supported(ek):
+            return False
+        p.eff = ek
+        _out, so = p.sens_pass(th, self.pk, p.x0s(ic, np.zeros(0)), kmax=1)
+        if self.n_s and np.any(s):
+            # the clock offsets are linear in the outputs: the same on their derivatives
+            for j in range(so.shape[2]):
+                so[:, :, j] = p.shift_outputs(so[:, :, j], s)
+        n, nfree = p.y.shape[0], p.y.size
+        for j in range(self.n_g):
+            J[:nfree, j] = -(so[:, :, j] * p.w).ravel()
+        for r in range(self.nf):
+            a, b = p.offsets[r], p.offsets[r + 1]
+            for k in range(4):
+                col = np.zeros((n, p.no))
+                col[a:b] = -so[a:b, :, self.n_g + k] * p.w[a:b]
+                J[:nfree, self.n_g + self.n_e + 4 * r + k] = col.ravel()
+        return True

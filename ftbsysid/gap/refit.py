@@ -32,7 +32,7 @@ from ftbsysid.model import ModelParams, StaticTables
 from ftbsysid.model.effects import EFFECTS, Effects
 from ftbsysid.model.params import FREE_FIT_NAMES, PACKED_NAMES, UNITS, pack_params
 
-__all__ = ["RefitResult", "predictions_by_run", "refit", "residuals_by_run"]
+__all__ = ["RefitResult", "linearisation", "predictions_by_run", "refit", "residuals_by_run"]
 
 #: Finite-difference steps of a free run's four initial conditions [rad, rad, rad/s, rad/s].
 IC_STEPS = np.array([1e-5, 1e-5, 1e-4, 1e-4])
@@ -317,6 +317,18 @@ def _refit_result(prob: GapProblem, sol: LMSolution, data: GapData, effect: str 
         shifts={d.run_id: float(sh[i]) for i, d in enumerate(data.free) if i < sh.size},
         fixed=dict(fixed or {}), cov_model=cov_m, model_names=tuple(vary) + tuple(efields), unfitted=unfitted,
     )
+
+
+def linearisation(data: GapData, tables: StaticTables, fit: RefitResult,
+                  fixed: Mapping[str, float] | None = None) -> tuple[GapProblem, np.ndarray, np.ndarray]:
+    """The base problem at ``fit`` (the effects ``fixed`` held, the globals a refit
+    varies, every free run's initial conditions and clock offset), its parameter vector
+    there and the Jacobian's finite-difference steps: where the screen
+    (:mod:`ftbsysid.gap.screen`) linearises a round."""
+    vary = _vary_for(data)
+    prob = GapProblem(data, tables, fit.theta, None, vary, effect_values=dict(fixed or {}) or None)
+    x0, _lo, _hi, _scale, steps = _start_and_bounds(prob, data, fit.theta, None, vary, (), {}, fit.ics, fit.shifts)
+    return prob, x0, steps
 
 
 def residuals_by_run(data: GapData, tables: StaticTables, fit: RefitResult) -> dict[str, np.ndarray]:
