@@ -23,6 +23,9 @@ def gap(
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write findings, candidates and verdict as JSON."),
     report_out: Optional[Path] = typer.Option(None, "--report", help="Write a small HTML page with the before/after figure."),
     augmented: Optional[Path] = typer.Option(None, "--augmented", help="Write the winner's model as a fit document."),
+    screen: bool = typer.Option(True, "--screen/--no-screen", help="Refit only the candidates whose held-out gain, "
+                                "predicted by a linearised step from the base fit, could matter (--no-screen: all)."),
+    workers: int = typer.Option(1, "--workers", help="Local worker processes for the candidates' refits."),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
     """Sim-to-real gap: where the fitted model misses the data, which unmodelled effect explains it."""
@@ -30,19 +33,22 @@ def gap(
     def go() -> int:
         from ftbsysid.gap import GapDiagnosis, GapSettings
         from ftbsysid.gap.data import GapDataError
+        from ftbsysid.parallel import Executor
 
-        check_counts(("--folds", folds, 2))
+        check_counts(("--folds", folds, 2), ("--workers", workers, 1))
         _guard([json_out, report_out, augmented], [campaign or Path.cwd()], [fit])
         base = read_fit_document(fit, "fit document (--fit)") if fit is not None else None
         camp = _campaign(campaign)
         names = tuple(c.strip() for c in candidates.split(",") if c.strip()) if candidates else None
         try:
-            settings = GapSettings(candidates=names, n_folds=folds)
+            settings = GapSettings(candidates=names, n_folds=folds, screen=screen)
         except ValueError as e:
             raise BadGapInput(f"--candidates: {e}") from None
-        with _progress(quiet, "gap diagnosis") as tick:
+        with Executor(workers, None, progress=False, label="gap") as ex, _progress(quiet, "gap diagnosis") as tick:
+            if not _connected(ex, workers, None):
+                return EXIT_BAD_INPUT
             try:
-                res = GapDiagnosis(settings).fit(camp, base=base, holdout=holdout or None,
+                res = GapDiagnosis(settings).fit(camp, base=base, holdout=holdout or None, executor=ex,
                                                  progress=lambda m: tick(0, 0, m))
             except GapDataError as e:
                 # what the campaign or the options lack; numerical errors stay errors

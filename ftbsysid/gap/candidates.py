@@ -233,6 +233,7 @@ class CandidateScore:
     rms_after: Mapping[str, float]
     qualifies: bool
     rank: int = 0
+    screen: Mapping[str, Any] | None = None  # the screen's prediction (ftbsysid.gap.screen.Screen.to_dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -241,7 +242,7 @@ class CandidateScore:
             "gap_closed": self.gap_closed, "d_aic": self.d_aic, "d_bic": self.d_bic,
             "lr": self.lr, "p_value": self.p_value, "p_value_note": self.p_value_note,
             "shrink_in_region": self.region_shrink, "rms_before": dict(self.rms_before),
-            "rms_after": dict(self.rms_after), "explains": self.qualifies,
+            "rms_after": dict(self.rms_after), "explains": self.qualifies, "screen": self.screen,
         }
 
 

@@ -109,6 +109,10 @@ class GapSettings:
         runs do not care, and the held-out score measures that drift, not the model.
         Three standard errors weigh the full fit at a ninth of its information: the
         withheld runs' share of a fold model stays below a tenth.
+    screen : bool
+        Refit only the candidates whose held-out gain, predicted by one linearised step
+        from the reference fit, could matter (:mod:`ftbsysid.gap.screen`); the others
+        are the reference model. False: every candidate is refitted.
     """
 
     candidates: tuple[str, ...] | None = None
@@ -127,6 +131,7 @@ class GapSettings:
     second_round: bool = True
     horizons: tuple[float, ...] = (0.4, 1.0)
     fold_anchor: float = 3.0
+    screen: bool = True
 
     def __post_init__(self) -> None:
         if self.candidates is not None:

@@ -26,6 +26,7 @@ from ftbsysid.gap.data import GapData
 from ftbsysid.gap.problem import effect_fields
 from ftbsysid.gap.refit import RefitResult, residuals_by_run
 from ftbsysid.gap.residuals import Finding
+from ftbsysid.gap.screen import screen_candidates, screened_out
 from ftbsysid.gap.scoring import affected_runs, gap_closed, region_shrink
 from ftbsysid.gap.starts import effect_start, effect_starts
 from ftbsysid.model import StaticTables
@@ -73,11 +74,16 @@ def run_round(settings: Any, data: GapData, tables: StaticTables, theta: np.ndar
     leading significant finding (the region whose shrink is scored)."""
     s = settings
     fixed = {**dict(base_fit.fixed), **dict(base_fit.values)}
+    # full refits only for the candidates whose screened held-out gain could matter; the
+    # others are the reference model (ftbsysid.gap.screen)
+    screens = screen_candidates(s, data, tables, base_fit, fixed, names, splits, colour) if s.screen else {}
+    refitted = [n for n in names if n not in screens or screens[n].refitted]
     full_tasks = [Task(n, -1, data.run_ids, (), base_fit.theta, effect_start(n), base_fit.ics, s.max_nfev,
                        floor=base_fit, starts=effect_starts(n), horizons=tuple(s.horizons),
                        warm_shifts=base_fit.shifts, scan=True, given_theta=theta, fixed=fixed)
-                  for n in names]
+                  for n in refitted]
     full = {r.task.effect: r.fit for r in run_tasks(full_tasks, data, tables, executor)}
+    full.update({n: screened_out(base_fit, n, fixed) for n in names if n not in full})
     held = _heldout(s, data, tables, base_fit, base_held, names, full, splits, colour, fixed, executor)
     base_ho = held.get(None, {})
     rms_b = channel_rms(data, base_ho)
@@ -96,6 +102,7 @@ def run_round(settings: Any, data: GapData, tables: StaticTables, theta: np.ndar
         scores.append(score_candidate(s, data, n, full[n], base_fit, base_ho, held.get(n, {}), aff, rms_b, colour,
                                       top))
     # held-out gains are comparable between candidates (unaffected runs add 0)
+    scores = [replace(c, screen=screens[c.name].to_dict()) if c.name in screens else c for c in scores]
     scores.sort(key=lambda c: (not c.qualifies, -c.heldout_gain))
     scores = [_ranked(c, i + 1) for i, c in enumerate(scores)]
     return Round(full=full, held=held, scores=scores, aff_gap=aff_gap, affected=affected)
