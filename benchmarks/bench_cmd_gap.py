@@ -3,13 +3,14 @@ without ``--fit``) on 32-run campaigns, one per effect of the gap bench and the 
 case, this tree against the baseline (run by hand; long: tens of minutes per tree at the
 baseline's speed):
 
-    python benchmarks/bench_cmd_gap.py [--effects a,b|none] [--seed K] [--base PATH] [--no-base]
+    python benchmarks/bench_cmd_gap.py [--effects a,b|none] [--seed K] [--workers N] [--no-screen] [--base PATH] [--no-base]
 
 The campaigns are the gap bench's cases (:func:`ftbsysid.gap.bench.bench_tasks`: the
 drawn magnitudes, the plans that reach an effect's region, the null case on each) on the
 32-run plan (:data:`speed_common.PLAN_32`), made once by this tree's generator. Prints
 each case's time and verdict per tree, the median and the slowest over the cases with
-their ratios, and whether the verdicts are the same.
+their ratios, and whether the verdicts are the same. ``--workers`` and ``--no-screen`` go
+to this tree's command only (the baseline has neither option).
 """
 
 from __future__ import annotations
@@ -48,6 +49,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--effects", default=None, help="effects of the bench, comma separated (default: all; none: the null case)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--timeout", type=float, default=7200.0, help="per command [s]")
+    p.add_argument("--workers", type=int, default=1, help="gap --workers of this tree (the baseline has none)")
+    p.add_argument("--no-screen", action="store_true", help="gap --no-screen on this tree")
     add_base_options(p)
     args = p.parse_args(argv)
     from ftbsysid.datasets import make_campaign
@@ -61,7 +64,10 @@ def main(argv: list[str] | None = None) -> int:
         for label, tree in trees(args):
             for t in tasks:
                 out = Path(tmp) / f"{Path(t.folder).name}.{label}.json"
-                r = cli(tree, ["gap", t.folder, "--quiet", "--json", str(out)], args.timeout)
+                extra = ([] if label == "base" else
+                         (["--workers", str(args.workers)] if args.workers > 1 else [])
+                         + (["--no-screen"] if args.no_screen else []))
+                r = cli(tree, ["gap", t.folder, "--quiet", "--json", str(out)] + extra, args.timeout)
                 times.setdefault(label, []).append(r)
                 verdicts.setdefault(label, []).append(verdict(out))
                 name = "+".join(t.injected) or "none"

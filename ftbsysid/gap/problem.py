@@ -260,14 +260,20 @@ class GapProblem:
         """Fill the free runs' columns of the globals and initial conditions from the
         compiled forward sensitivities (exact derivatives of the same RK4 map on the
         sample grid, one pass instead of a simulation per column) when the model has no
-        dynamic or sensor effect on (the sensitivities do not model them); False, and
-        nothing filled, otherwise."""
+        dynamic effect on (the sensitivities do not model them); False, and nothing
+        filled, otherwise. The sensors' lag and scale are linear in the outputs, so
+        they act on the derivatives as on the outputs."""
         p = self.prob
         ek = eff.kernel_array()
-        if eff.on_sensors or not sensitivities_supported(ek):
+        if not sensitivities_supported(ek):
             return False
         p.eff = ek
         _out, so = p.sens_pass(th, self.pk, p.x0s(ic, np.zeros(0)), kmax=1)
+        if eff.on_sensors:
+            for r in range(self.nf):
+                a, b = p.offsets[r], p.offsets[r + 1]
+                for j in range(so.shape[2]):
+                    so[a:b, :, j] = _sensed(eff, p.t_cat[a:b], so[a:b, :, j])
         if self.n_s and np.any(s):
             # the clock offsets are linear in the outputs: the same on their derivatives
             for j in range(so.shape[2]):
