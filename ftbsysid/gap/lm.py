@@ -14,6 +14,8 @@ from typing import Callable
 
 import numpy as np
 
+from ftbsysid.util import blas_limited
+
 __all__ = ["EXTEND", "EXTEND_REL", "LMSolution", "gram", "levenberg_marquardt"]
 
 #: A fit still lowering its cost by more than ``EXTEND_REL`` per step when its iteration
@@ -52,13 +54,15 @@ class LMSolution:
 
 
 def gram(J: np.ndarray, r: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
-    """``J^T J`` and ``J^T r`` of a tall Jacobian without BLAS (einsum's own loops).
+    """``J^T J`` and ``J^T r`` of a tall Jacobian, on BLAS limited to
+    :func:`ftbsysid.util.blas_threads` threads.
 
     A multi-threaded BLAS on a busy machine spins its threads against the other
-    processes, which makes the matrix products, not the simulator, most of a
-    diagnosis's time; the single-threaded loop does not."""
-    H = np.einsum("ij,ik->jk", J, J)
-    g = np.einsum("ij,i->j", J, r) if r is not None else None
+    processes; on one thread the matrix product is still several times faster than
+    numpy's own loops (einsum)."""
+    with blas_limited():
+        H = J.T @ J
+        g = J.T @ r if r is not None else None
     return H, g
 
 
