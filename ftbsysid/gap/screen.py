@@ -20,10 +20,10 @@ data, as when a large effect is missing), the screen is not trusted and every
 candidate is refitted; a candidate whose simulated step gains more than the linear
 prediction said is refitted too.
 
-A candidate is refitted (:func:`keep`) when its screened gain is within
-:data:`KEEP_FACTOR` of the best, or above :data:`KEEP_BAR` of the significance bar of
-the held-out gain (``min_gain`` noise-colour units), or it is among the
-:data:`KEEP_TOP` best: a linear step from a base that compensates for a large effect
+A candidate is refitted (:func:`keep`) when its screened gain is above
+:data:`KEEP_BAR` of the significance bar of the held-out gain (``min_gain``
+noise-colour units), or within :data:`KEEP_FACTOR` of a best above it, or it is among
+the :data:`KEEP_TOP` best: a linear step from a base that compensates for a large effect
 underestimates that effect's gain, but not so far that the effect falls out of the
 leading few. The others are the reference model (magnitudes 0, the base's held-out
 residuals), as a refit that found nothing better is.
@@ -336,10 +336,13 @@ def _global_sd(ref: RefitResult, n_g: int, colour: float, inflate: float) -> np.
 
 def keep(gains: Sequence[float], bar: float) -> list[bool]:
     """Which of ``gains`` (sorted, best first) are refitted: the first :data:`KEEP_TOP`,
-    those within :data:`KEEP_FACTOR` of the best, and those above :data:`KEEP_BAR`
-    times ``bar`` [noise units]."""
+    those above :data:`KEEP_BAR` times ``bar`` [noise units], and, when the best is
+    above that too, those within :data:`KEEP_FACTOR` of the best."""
     best = gains[0] if gains else 0.0
-    return [i < KEEP_TOP or g >= KEEP_BAR * bar or (best > 0 and g >= KEEP_FACTOR * best)
+    # the best's fraction only when the best itself could matter: a fraction of a
+    # noise-sized best is noise
+    near = best >= KEEP_BAR * bar
+    return [i < KEEP_TOP or g >= KEEP_BAR * bar or (near and g >= KEEP_FACTOR * best)
             for i, g in enumerate(gains)]
 
 

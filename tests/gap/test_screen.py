@@ -72,8 +72,10 @@ def test_keep_rule():
     assert KEEP_TOP == 3
     # top three always; then the bar's fraction (0.5 x 40 = 20) or a tenth of the best
     assert keep([500.0, 60.0, 45.0, 21.0, 19.0, -3.0], 40.0) == [True, True, True, True, False, False]
-    # with a bar out of reach: within a tenth of the best
-    assert keep([5000.0, 600.0, 550.0, 501.0, 499.0], 1e9) == [True, True, True, True, False]
+    # within a tenth of a best above half the bar
+    assert keep([5000.0, 600.0, 550.0, 501.0, 499.0], 1000.0) == [True, True, True, True, False]
+    # ... but not of a best below it (noise): only the top three
+    assert keep([15.0, 6.0, 3.0, 2.0, 1.6], 40.0) == [True, True, True, False, False]
     assert keep([-1.0, -2.0, -3.0, -4.0], 40.0) == [True, True, True, False]
     assert keep([], 40.0) == []
     assert KEEP_BAR == pytest.approx(0.5) and KEEP_FACTOR == pytest.approx(0.1)
