@@ -236,6 +236,7 @@ class CandidateScore:
     gap_closed_channel: str | None = None  # the channel gap_closed is measured in
     shrink_by_channel: Mapping[str, float | None] = field(default_factory=dict)  # channel -> share removed [-]
     note: str = ""  # why a candidate that passed the tests does not qualify
+    screen: Mapping[str, Any] | None = None  # the screen's prediction (ftbsysid.gap.screen.Screen.to_dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -246,7 +247,7 @@ class CandidateScore:
             "shrink_in_region": self.region_shrink, "rms_before": dict(self.rms_before),
             "rms_after": dict(self.rms_after), "explains": self.qualifies,
             "gap_closed_channel": self.gap_closed_channel, "shrink_by_channel": dict(self.shrink_by_channel),
-            "note": self.note,
+            "note": self.note, "screen": self.screen,
         }
 
 
