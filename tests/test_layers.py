@@ -28,7 +28,7 @@ RANK = {
     "ingest": 1, "datasets": 1,
     "uncertainty": 2,
     "fits": 3,
-    "gap": 4, "control": 4,
+    "gap": 4, "control": 4, "design": 4,
     "reports": 5,
     "cli": 6, "__main__": 6,
 }

@@ -26,7 +26,7 @@ app.add_typer(datasets_app, name="datasets")
 
 
 # the command modules register their commands on ``app`` (in this order: the order of --help)
-from ftbsysid.cli import fits, datasets, gap, control  # noqa: E402,F401,I001
+from ftbsysid.cli import fits, datasets, gap, control, design  # noqa: E402,F401,I001
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "BadGapInput", "app", "datasets_app",
            "main"]

@@ -23,6 +23,7 @@ def datasets_make(
     family: Optional[str] = typer.Option(None, "--family", help="Family of static truths: default (polynomials with one kink) or stress (saturating, asymmetric, coupled shapes and attitude-dependent blowing, drawn from the seed)."),
     plan_preset: Optional[str] = typer.Option(None, "--plan-preset", help="Run plan to start from: default, tunnel-day (sweeps on the axes, a sparse unblown off-axis grid, six free runs to the gamma stop, one blowing), tunnel-day-dense (the same with off-axis holds every 5 deg) or free-only."),
     visibility: Optional[float] = typer.Option(None, "--visibility", help="Size the one effect of --effects so that its signature is this many times the noise (rms, in the channel where it acts most)."),
+    plan_add: Optional[Path] = typer.Option(None, "--plan-add", help="An experiment-design document (ftbsysid design --json plan.json): its holds, free releases and step runs are flown after the campaign's own runs, which stay as without it."),
 ) -> None:
     """Write a synthetic campaign (wind_off, static, step and free runs) and its truth."""
 
@@ -37,6 +38,10 @@ def datasets_make(
             raise BadOption(f"{outdir}: holds run files but no truth.json: not a synthetic campaign; "
                             "not overwritten")
         spec = (CampaignSpec.from_file(params) if params else CampaignSpec()).chosen(family=family, plan_preset=plan_preset)
+        if plan_add is not None:
+            from ftbsysid.datasets.plan_add import with_plan_add
+
+            spec = with_plan_add(spec, plan_add)
         spec, extra = with_effects(spec, seed, effects, visibility)
         with _progress(quiet, "simulating runs") as tick:
             info = make_campaign(outdir, seed=seed, spec=spec, overwrite=overwrite, progress=tick, truth_extra=extra)

@@ -192,6 +192,17 @@ class PlanSpec:
         Controller sample rate [Hz].
     closed_loop_cmu0, closed_loop_cmu_max : float
         Blowing bias C_mu0 of Eq. 13 and blowing limit [-].
+    added_holds : tuple of (float, float, float, float)
+        Further static holds (phi [deg], gamma [deg], C_mu [-], duration [s]), flown
+        after every other run in one static run (and a wind_off run at their attitudes),
+        from a random stream of their own so that the other runs stay as without them
+        (``datasets make --plan-add``).
+    added_free : tuple of (float, float, float)
+        Further free runs released at (phi [deg], gamma [deg]) with blowing C_mu [-],
+        flown after those holds.
+    added_steps : tuple of (float, float, float, float)
+        Further step runs locked at (phi [deg], gamma [deg]), blowing stepped from
+        C_mu_from to C_mu_to [-], flown last.
     """
 
     phi_sweep_deg: tuple[float, ...] = tuple(float(x) for x in range(-30, 31, 5))
@@ -227,10 +238,18 @@ class PlanSpec:
     closed_loop_rate_hz: float = 200.0
     closed_loop_cmu0: float = 0.01
     closed_loop_cmu_max: float = 0.08
+    added_holds: tuple[tuple[float, float, float, float], ...] = ()
+    added_free: tuple[tuple[float, float, float], ...] = ()
+    added_steps: tuple[tuple[float, float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         if any(len(a) != 2 for a in self.free_release_deg):
             raise ValueError("free_release_deg: each release attitude is a (phi, gamma) pair [deg]")
+        for name, n in (("added_holds", 4), ("added_free", 3), ("added_steps", 4)):
+            if any(len(a) != n for a in getattr(self, name)):
+                raise ValueError(f"{name}: each entry has {n} numbers")
+        if any(h[3] <= 0 for h in self.added_holds):
+            raise ValueError("added_holds: a hold's duration must be > 0 s")
 
 
 @dataclass(frozen=True)

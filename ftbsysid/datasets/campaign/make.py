@@ -24,6 +24,7 @@ from ftbsysid.datasets.spec import CampaignSpec
 from ftbsysid.datasets.writer import write_run
 from ftbsysid.model import StaticTables, linearise
 
+from .added import added_rng, added_scripts
 from .physics import physics, truth_tables
 from .scripts import plan_scripts
 from .sense import Instruments, sense
@@ -118,6 +119,7 @@ def make_campaign(
     start = np.datetime64("2026-03-02T09:00:00", "ms")
     if scripts and scripts[-1].kind == "free":
         scripts[-1].notes = "released by hand; <b>check</b> stop & \"limit\" switch ✓"
+    scripts += added_scripts(spec, added_rng(seed), len(scripts) + 1)
     for i, sc in enumerate(scripts):
         phys = physics(sc, spec, tables, effects)
         started = str(start + np.timedelta64(int(i * 180_000 + rng.integers(0, 60_000)), "ms")) + "+00:00"

@@ -61,12 +61,18 @@ def locked_script(
     spec: CampaignSpec,
     rng: np.random.Generator,
     t0: float,
+    hold_s: list[float] | None = None,
 ) -> Script:
-    """Holds joined by smooth moves; attitude in rad, C_mu changed at the start of each move."""
+    """Holds joined by smooth moves; attitude in rad, C_mu changed at the start of each move.
+
+    ``hold_s`` gives each hold its own duration [s] (default: the plan's ``hold_s``).
+    """
     plan, dt = spec.plan, 1.0 / (spec.sensors.rate_daq * OVERSAMPLE)
     lock = spec.sensors.lock_error_deg * DEG
     pre = 0.5
-    duration = pre + len(setpoints) * (plan.move_s + plan.hold_s) + 0.3
+    holds_s = [plan.hold_s] * len(setpoints) if hold_s is None else [float(h) for h in hold_s]
+    duration = (pre + len(setpoints) * (plan.move_s + plan.hold_s) + 0.3 if hold_s is None
+                else pre + len(setpoints) * plan.move_s + sum(holds_s) + 0.3)
     t = t0 + np.arange(int(round(duration / dt)) + 1) * dt
     phi = np.zeros_like(t)
     gamma = np.zeros_like(t)
@@ -74,29 +80,31 @@ def locked_script(
     holds: list[Hold] = []
     prev = (0.0, 0.0)
     tc = t0 + pre
-    for phi_set, gamma_set, c in setpoints:
+    for (phi_set, gamma_set, c), h_s in zip(setpoints, holds_s):
         actual = (phi_set + rng.normal(0.0, lock), gamma_set + rng.normal(0.0, lock))
         m = t >= tc
         s = smoothstep((t[m] - tc) / plan.move_s)
         phi[m] = prev[0] + (actual[0] - prev[0]) * s
         gamma[m] = prev[1] + (actual[1] - prev[1]) * s
         cmu[m] = c
-        holds.append(Hold(tc + plan.move_s, tc + plan.move_s + plan.hold_s, phi_set, gamma_set, c))
+        holds.append(Hold(tc + plan.move_s, tc + plan.move_s + h_s, phi_set, gamma_set, c))
         prev = actual
-        tc += plan.move_s + plan.hold_s
+        tc += plan.move_s + h_s
     return Script(run_id, kind, t, cmu, phi, gamma, holds)
 
 
 def step_script(
-    run_id: str, before: float, after: float, spec: CampaignSpec, rng: np.random.Generator, t0: float
+    run_id: str, before: float, after: float, spec: CampaignSpec, rng: np.random.Generator, t0: float,
+    attitude_deg: tuple[float, float] | None = None,
 ) -> Script:
-    """A locked attitude, the blowing stepped from ``before`` to ``after`` at a jittered time."""
+    """A locked attitude (default: the plan's ``step_attitude_deg``) [deg], the blowing
+    stepped from ``before`` to ``after`` at a jittered time."""
     plan, dt = spec.plan, 1.0 / (spec.sensors.rate_daq * OVERSAMPLE)
     lock = spec.sensors.lock_error_deg * DEG
     n = int(round((plan.step_pre_s + plan.step_post_s) / dt)) + 1
     t = t0 + np.arange(n) * dt
     t_step = t0 + plan.step_pre_s + rng.uniform(-0.02, 0.02)
-    phi_set, gamma_set = (a * DEG for a in plan.step_attitude_deg)
+    phi_set, gamma_set = (a * DEG for a in (plan.step_attitude_deg if attitude_deg is None else attitude_deg))
     phi = np.full_like(t, phi_set + rng.normal(0.0, lock))
     gamma = np.full_like(t, gamma_set + rng.normal(0.0, lock))
     cmu = np.where(t >= t_step, after, before)
