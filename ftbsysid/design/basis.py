@@ -222,7 +222,8 @@ def make_setting(camp: Any, db: Any, fit: Any, extra_paths: Sequence[Any] = (),
     return setting, data, doc
 
 
-def design_state(camp: Any, db: Any, fit: Any, step: Any = None, extra_paths: Sequence[Any] = ()) -> DesignState:
+def design_state(camp: Any, db: Any, fit: Any, step: Any = None, extra_paths: Sequence[Any] = (),
+                 coloured: bool = True) -> DesignState:
     """The current estimate and the information of the campaign's free runs.
 
     Parameters
@@ -237,6 +238,10 @@ def design_state(camp: Any, db: Any, fit: Any, step: Any = None, extra_paths: Se
         The step fit (the lags' sigma now).
     extra_paths : sequence of FreeRunData
         Candidate runs whose region the table modes must cover too.
+    coloured : bool
+        Carry the coloured-residual inflation of the campaign's runs to the prediction
+        (the fit's sigma does); without, the white bound (for an estimate that is not
+        a fit of these runs, whose residuals mean nothing).
 
     Returns
     -------
@@ -253,7 +258,8 @@ def design_state(camp: Any, db: Any, fit: Any, step: Any = None, extra_paths: Se
     cov_col, cov_white = coloured_covariance(ng, K, runs)
     infl = np.sqrt(np.clip(np.diag(cov_col), 0, None) / np.where(np.diag(cov_white) > 0, np.diag(cov_white), 1.0))
     info = summed_information(ng, K, runs)
-    info = Information(ng, info.F, np.where(np.isfinite(infl) & (infl > 0), infl, 1.0))
+    ok = np.isfinite(infl) & (infl > 0) & coloured
+    info = Information(ng, info.F, np.where(ok, infl, 1.0))
     prob = setting.problem(data, modes=())
     x = np.concatenate([setting.theta[setting.vary], ics.ravel(), shifts])
     resid = (prob.y - prob.outputs(x)) * prob.w

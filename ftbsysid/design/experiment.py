@@ -13,6 +13,7 @@ from ftbsysid.design.discriminate import discrimination, effect_arrays, fitted_m
 from ftbsysid.design.information import BadDesignInput, candidate_run, run_information
 from ftbsysid.design.plan import Objective, _Current, greedy, parse_targets, predicted
 from ftbsysid.design.result import DesignResult
+from ftbsysid.util import blas_limited
 
 #: Default step pairs (C_mu from, to) of candidate step runs when the campaign has none.
 DEFAULT_STEP_PAIRS = ((0.0, 0.02), (0.0, -0.02))
@@ -46,13 +47,14 @@ def candidate_set(camp: Any, db: Any, fit: Any, coarse: bool = False) -> Candida
            for n, d in (("phi_limit", 105.0), ("gamma_limit", 30.0))]
     cm = np.asarray(db.tables.cmu, float)
     surf = getattr(db, "surfaces", {}) or {}
-    levels = (0.0,) + tuple(float(cm[k]) for k in sorted(surf) if abs(cm[k]) > 0)
+    # the table's levels are measured means; a plan sets the nominal value
+    levels = (0.0,) + tuple(round(float(cm[k]), 4) for k in sorted(surf) if abs(cm[k]) > 0)
     return generate_candidates(levels, _equilibrium(doc), lim[0], lim[1], _step_pairs(camp), coarse=coarse)
 
 
 def design_experiment(camp: Any, db: Any, fit: Any, step: Any = None, *, targets: str | None = None,
                       discriminate: str | None = None, budget_min: float = 60.0, gap: Any = None,
-                      candidates: CandidateSet | None = None, coarse: bool = False,
+                      candidates: CandidateSet | None = None, coarse: bool = False, coloured: bool = True,
                       progress: Callable[[int, int, str], None] | None = None) -> DesignResult:
     """Plan the runs to add to a campaign.
 
@@ -77,6 +79,9 @@ def design_experiment(camp: Any, db: Any, fit: Any, step: Any = None, *, targets
         Default: :func:`candidate_set`.
     coarse : bool
         A coarser candidate grid (fast designs).
+    coloured : bool
+        Carry the fit's coloured-residual inflation to the prediction (default); off
+        for an estimate that is not a fit of the campaign (:func:`design_state`).
     progress : callable, optional
         ``progress(i, n, label)``.
 
@@ -89,6 +94,15 @@ def design_experiment(camp: Any, db: Any, fit: Any, step: Any = None, *, targets
     BadDesignInput
         A malformed or unknown target, an unknown effect, a budget that buys no run.
     """
+    with blas_limited():  # small dense algebra, many times: threads only contend
+        return _design(camp, db, fit, step, targets, discriminate, budget_min, gap, candidates, coarse, coloured,
+                       progress)
+
+
+def _design(camp: Any, db: Any, fit: Any, step: Any, targets: str | None, discriminate: str | None,
+            budget_min: float, gap: Any, candidates: CandidateSet | None, coarse: bool, coloured: bool,
+            progress: Callable[[int, int, str], None] | None) -> DesignResult:
+    """The body of :func:`design_experiment`."""
     if not (math.isfinite(budget_min) and budget_min > 0):
         raise BadDesignInput(f"--budget-min: must be a positive number of minutes, got {budget_min:g}")
     doc = fit_document(fit)
@@ -105,7 +119,7 @@ def design_experiment(camp: Any, db: Any, fit: Any, step: Any = None, *, targets
     sims = {c: candidate_run(setting0, f"cand_{i:03d}", math.radians(c.phi_deg), math.radians(c.gamma_deg), c.cmu)
             for i, c in enumerate(cands.releases)}
     tick(1, 3, "information of the campaign")
-    state = design_state(camp, db, fit, step, extra_paths=[d for d, _ in sims.values()])
+    state = design_state(camp, db, fit, step, extra_paths=[d for d, _ in sims.values()], coloured=coloured)
     tick(2, 3, "information of the candidates")
     rels = list(sims)
     infos = run_information(state.setting, [sims[c][0] for c in rels], np.array([sims[c][1] for c in rels]),
@@ -145,4 +159,26 @@ def _result(state: DesignState, cur: _Current, choices: list, budget_min: float,
         paths=tuple((r.phi, r.gamma, r.cmu) for r in state.runs),
         planned_paths=tuple((d.y[:, 0], d.y[:, 1], d.cmu0) for d, _ in planned), holds=state.holds,
         predicted_now={n: now[n] for n in now},
+        table_sigma=table_sigma_map(state, cur),
     )
+
+
+def table_sigma_map(state: DesignState, cur: _Current) -> dict[str, Any]:
+    """Sigma of the no-blowing table at its nodes, from the modes' covariance now and
+    after (NaN where no mode reaches: outside the region the runs visit) [N m]."""
+    modes = state.setting.modes
+    tb = state.setting.tables
+    k0 = int(np.flatnonzero(np.asarray(tb.cmu) == 0.0)[0])
+    ng = state.info.ng
+    out: dict[str, Any] = {"phi": np.degrees(np.asarray(tb.phi, float)),
+                           "gamma": np.degrees(np.asarray(tb.gamma, float))}
+    for when, info in (("now", state.info), ("after", cur.info)):
+        C = info.covariance()[ng:, ng:]
+        out[when] = {}
+        for ch in ("M_phi", "M_gamma"):
+            D = np.stack([np.asarray(getattr(m, ch), float)[:, :, k0] for m in modes]) if modes else \
+                np.zeros((0, len(tb.phi), len(tb.gamma)))
+            var = np.einsum("kij,kl,lij->ij", D, C, D) if modes else np.zeros(D.shape[1:])
+            reach = np.any(np.abs(D) > 0, axis=0) if modes else np.zeros(D.shape[1:], bool)
+            out[when][ch] = np.where(reach, np.sqrt(np.clip(var, 0.0, None)), np.nan)
+    return out

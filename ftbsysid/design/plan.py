@@ -88,12 +88,23 @@ def _scale(state: DesignState) -> np.ndarray:
     return np.array([max(abs(state.values.get(n, 1.0)), 1e-12) for n in state.setting.names])
 
 
+def _hold_columns(state: DesignState, h: Hold) -> Any:
+    """A hold's whitened columns (:func:`hold_columns`), computed once per hold."""
+    cache = _COLUMNS.setdefault(id(state), {})
+    if h not in cache:
+        cache[h] = hold_columns(state.setting, math.radians(h.phi_deg), math.radians(h.gamma_deg), h.cmu,
+                                state.hold_noise(h.seconds))
+    return cache[h]
+
+
+#: Hold columns per design state (keyed by its id while the state lives: ``greedy`` clears it).
+_COLUMNS: dict[int, dict[Hold, Any]] = {}
+
+
 def _apply(state: DesignState, cur: _Current, cand: Any, free_infos: Mapping[Any, RunInfo]) -> _Current:
     """The design with ``cand`` added."""
     if isinstance(cand, Hold):
-        U = hold_columns(state.setting, math.radians(cand.phi_deg), math.radians(cand.gamma_deg), cand.cmu,
-                         state.hold_noise(cand.seconds))
-        return _Current(cur.info.with_hold(U), cur.lag_extra)
+        return _Current(cur.info.with_hold(_hold_columns(state, cand)), cur.lag_extra)
     if isinstance(cand, FreeRelease):
         return _Current(cur.info.with_run(free_infos[cand]), cur.lag_extra)
     if isinstance(cand, StepRun):
@@ -152,6 +163,7 @@ def greedy(state: DesignState, cands: CandidateSet, free_infos: Mapping[Any, Run
         s, ld = predicted(state, cu)
         return objective(s, ld)
 
+    _COLUMNS.pop(id(state), None)
     f_now = value(None, cur) if score is None else 0.0
     while True:
         best = None
@@ -170,10 +182,10 @@ def greedy(state: DesignState, cands: CandidateSet, free_infos: Mapping[Any, Run
         chosen.append(Choice(c, c.cost_min, _why(before, predicted(state, cur)[0], c)))
         left -= c.cost_min
         f_now = value(None, cur) if score is None else 0.0
-        if score is not None:
-            pool = [p for p in pool if p is not c]
+        pool = [p for p in pool if p is not c]  # each candidate once: a repeat is a longer hold or a new release
     if exchange and score is None and chosen:
         chosen, cur = _exchange(state, cands, free_infos, chosen, budget_min, objective, pool)
+    _COLUMNS.pop(id(state), None)
     return chosen, cur
 
 
