@@ -20,7 +20,6 @@ from ftbsysid.design.information import (
     RunInfo,
     Setting,
     coloured_covariance,
-    pooled_autocovariance,
     run_information,
     summed_information,
 )
@@ -87,8 +86,6 @@ class DesignState:
         Duration of the campaign's holds [s].
     holds : ndarray
         (n, 3) phi [rad], gamma [rad], C_mu of the campaign's holds.
-    R_new : ndarray
-        Whitened residual autocovariance of a new run.
     steps : StepState or None
     levels : tuple of float
         Blowing levels the tables represent with surfaces [-].
@@ -104,7 +101,6 @@ class DesignState:
     nugget: tuple[float, float]
     hold_ref_s: float
     holds: np.ndarray
-    R_new: np.ndarray
     steps: StepState | None
     levels: tuple[float, ...]
 
@@ -260,11 +256,7 @@ def design_state(camp: Any, db: Any, fit: Any, step: Any = None, extra_paths: Se
     info = summed_information(ng, K, runs)
     ok = np.isfinite(infl) & (infl > 0) & coloured
     info = Information(ng, info.F, np.where(ok, infl, 1.0))
-    prob = setting.problem(data, modes=())
-    x = np.concatenate([setting.theta[setting.vary], ics.ravel(), shifts])
-    resid = (prob.y - prob.outputs(x)) * prob.w
-    R_new = pooled_autocovariance(prob.per_run(resid))
     hs, nug, ref, holds = _hold_noise(db, camp)
     return DesignState(setting=setting, runs=tuple(runs), info=info, sigma_now=info.sigma(), reported=reported,
-                       values=values, hold_sigma=hs, nugget=nug, hold_ref_s=ref, holds=holds, R_new=R_new,
+                       values=values, hold_sigma=hs, nugget=nug, hold_ref_s=ref, holds=holds,
                        steps=_step_state(step, camp, setting.tables), levels=_levels(db))

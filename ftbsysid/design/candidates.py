@@ -31,9 +31,9 @@ HOLD_PHI_DEG = tuple(float(x) for x in range(-55, 56, 5))
 HOLD_GAMMA_DEG = tuple(float(x) for x in range(-25, 26, 5))
 #: Durations a candidate hold may have [s].
 HOLD_SECONDS = (2.0,)
-#: Release attitudes of candidate free runs, offsets from the equilibrium [deg].
-RELEASE_PHI_DEG = (-20.0, -10.0, 0.0, 10.0, 20.0)
-RELEASE_GAMMA_DEG = (-10.0, 0.0, 10.0)
+#: Release attitudes of candidate free runs, offsets (phi, gamma) from the equilibrium
+#: [deg]: along phi to +-20 deg and along gamma to +-10 deg.
+RELEASE_OFFSETS_DEG = ((0.0, 0.0), (-20.0, 0.0), (-10.0, 0.0), (10.0, 0.0), (20.0, 0.0), (0.0, -10.0), (0.0, 10.0))
 #: Attitudes of candidate step runs [deg].
 STEP_ATTITUDES_DEG = ((0.0, 0.0), (15.0, 0.0), (-15.0, 0.0), (0.0, 10.0), (0.0, -10.0))
 
@@ -176,7 +176,7 @@ def generate_candidates(levels: Sequence[float], equilibrium_deg: tuple[float, f
 
     Holds on the dense grid (``HOLD_PHI_DEG`` x ``HOLD_GAMMA_DEG``, inside the stops) at
     every blowing level the tables hold surfaces for; free releases about the
-    equilibrium (``RELEASE_*_DEG``) at those levels; step runs at ``STEP_ATTITUDES_DEG``
+    equilibrium (``RELEASE_OFFSETS_DEG``) at those levels; step runs at ``STEP_ATTITUDES_DEG``
     with the given C_mu pairs.
 
     Parameters
@@ -190,8 +190,8 @@ def generate_candidates(levels: Sequence[float], equilibrium_deg: tuple[float, f
     step_pairs : sequence of (float, float)
         (C_mu from, C_mu to) of the candidate step runs [-].
     coarse : bool
-        Every other grid line of the holds and the releases at the equilibrium's
-        attitude lines only (fast designs, tests).
+        Every other grid line of the holds and three releases per level (fast
+        designs, tests).
 
     Returns
     -------
@@ -200,14 +200,14 @@ def generate_candidates(levels: Sequence[float], equilibrium_deg: tuple[float, f
     levels = tuple(dict.fromkeys(float(c) for c in levels)) or (0.0,)
     ph = [p for p in HOLD_PHI_DEG if abs(p) <= phi_limit_deg - 5.0]
     ga = [g for g in HOLD_GAMMA_DEG if abs(g) <= gamma_limit_deg - 5.0]
-    rp, rg = RELEASE_PHI_DEG, RELEASE_GAMMA_DEG
+    offsets = RELEASE_OFFSETS_DEG
     if coarse:
         ph, ga = ph[::2], ga[::2]
-        rp, rg = rp[::2], (0.0,)
+        offsets = offsets[:1] + offsets[1:5:3]
     holds = tuple(Hold(p, g, c, s) for c in levels for p in ph for g in ga for s in HOLD_SECONDS)
     p0, g0 = equilibrium_deg
     releases = tuple(FreeRelease(round(p0 + dp, 2), round(g0 + dg, 2), c)
-                     for c in levels for dp in rp for dg in rg
+                     for c in levels for dp, dg in offsets
                      if abs(p0 + dp) < phi_limit_deg - 5.0 and abs(g0 + dg) < gamma_limit_deg - 5.0)
     steps = tuple(StepRun(p, g, a, b) for p, g in STEP_ATTITUDES_DEG for a, b in step_pairs)
     return CandidateSet(holds, releases, steps)

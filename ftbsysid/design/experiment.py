@@ -45,11 +45,27 @@ def candidate_set(camp: Any, db: Any, fit: Any, coarse: bool = False) -> Candida
     pars = doc.get("parameters", {})
     lim = [math.degrees(float(pars[n]["value"])) if n in pars else d
            for n, d in (("phi_limit", 105.0), ("gamma_limit", 30.0))]
+    return generate_candidates(run_levels(camp, db), _equilibrium(doc), lim[0], lim[1], _step_pairs(camp),
+                               coarse=coarse)
+
+
+def run_levels(camp: Any, db: Any) -> tuple[float, ...]:
+    """Blowing levels of candidate runs [-]: none, those of the campaign's free runs and
+    their opposites, where the table holds surfaces for them (a hold at another level
+    informs no mode the free runs feel)."""
     cm = np.asarray(db.tables.cmu, float)
     surf = getattr(db, "surfaces", {}) or {}
     # the table's levels are measured means; a plan sets the nominal value
-    levels = (0.0,) + tuple(round(float(cm[k]), 4) for k in sorted(surf) if abs(cm[k]) > 0)
-    return generate_candidates(levels, _equilibrium(doc), lim[0], lim[1], _step_pairs(camp), coarse=coarse)
+    have = {round(float(cm[k]), 4) for k in surf if abs(cm[k]) > 0}
+    used = set()
+    for r in camp.free:
+        c = r.data["cmu_command"].to_numpy(float)
+        c = c[np.isfinite(c)]
+        if c.size and abs(float(np.median(c))) > 1e-6:
+            used.add(round(float(np.median(c)), 4))
+    want = sorted(used | {-u for u in used})
+    return (0.0,) + tuple(min(have, key=lambda h: abs(h - w)) for w in want if have and
+                          min(abs(h - w) for h in have) <= max(2.5e-4, 0.05 * abs(w)))
 
 
 def design_experiment(camp: Any, db: Any, fit: Any, step: Any = None, *, targets: str | None = None,
@@ -123,7 +139,7 @@ def _design(camp: Any, db: Any, fit: Any, step: Any, targets: str | None, discri
     tick(2, 3, "information of the candidates")
     rels = list(sims)
     infos = run_information(state.setting, [sims[c][0] for c in rels], np.array([sims[c][1] for c in rels]),
-                            np.zeros(len(rels)), R=[state.R_new] * len(rels))
+                            np.zeros(len(rels)), sandwich=False)
     free_infos = dict(zip(rels, infos))
     objective = Objective(tgt, {**state.values, **(state.steps.value if state.steps else {})})
     score, separation = None, {}

@@ -154,7 +154,7 @@ def candidate_run(setting: Setting, run_id: str, phi0: float, gamma0: float, cmu
 
 
 def run_information(setting: Setting, data: Sequence[FreeRunData], ics: np.ndarray, shifts: np.ndarray,
-                    R: Sequence[np.ndarray] | None = None) -> list[RunInfo]:
+                    sandwich: bool = True) -> list[RunInfo]:
     """Information of each run at the estimate (:class:`RunInfo`).
 
     Parameters
@@ -166,9 +166,10 @@ def run_information(setting: Setting, data: Sequence[FreeRunData], ics: np.ndarr
         (n, 4) initial conditions [rad, rad/s].
     shifts : ndarray
         (n,) clock offsets [s].
-    R : sequence of ndarray, optional
-        Whitened residual autocovariance per run ((L+1, no, no)); default: from each
-        run's own residual at the estimate (measured runs).
+    sandwich : bool
+        Also the coloured-residual sandwich, from each run's own residual at the
+        estimate (measured runs); without, ``B`` is the white information (candidates,
+        whose prediction carries the measured runs' inflation instead).
 
     Returns
     -------
@@ -190,26 +191,14 @@ def run_information(setting: Setting, data: Sequence[FreeRunData], ics: np.ndarr
             cols = [S[a:e, :, :ng], Sz[a:e], S[a:e, :, j:j + 4], S[a:e, :, prob.i_s + r: prob.i_s + r + 1]]
             G = np.concatenate(cols, axis=2) * prob.w[a:e, :, None]
             M = np.einsum("nap,naq->pq", G, G)
-            Rr = ar_autocovariance(resid[a:e])[0] if R is None else R[b + r]
-            Bm = toeplitz_sandwich(G, Rr)
+            Bm = toeplitz_sandwich(G, ar_autocovariance(resid[a:e])[0]) if sandwich else M.copy()
             prior = 1.0 / d.clock_sigma ** 2
             M[-1, -1] += prior
-            Bm[-1, -1] += prior
+            if sandwich:
+                Bm[-1, -1] += prior
             out.append(RunInfo(d.run_id, M, Bm, 5, d.y[:, setting.outputs.index("phi")].copy(),
                                d.y[:, setting.outputs.index("gamma")].copy(), float(d.cmu0)))
     return out
-
-
-def pooled_autocovariance(infos_resid: Sequence[np.ndarray]) -> np.ndarray:
-    """The whitened residual autocovariance of new runs: the lag-wise mean of the
-    measured runs' (each the AR autocovariance of its residual), which carries the
-    colour the fit's sandwich sees into the prediction."""
-    Rs = [ar_autocovariance(r)[0] for r in infos_resid]
-    L = max(R.shape[0] for R in Rs)
-    out = np.zeros((L, *Rs[0].shape[1:]))
-    for R in Rs:
-        out[: R.shape[0]] += R
-    return out / len(Rs)
 
 
 def hold_columns(setting: Setting, phi: float, gamma: float, cmu: float, sigma: np.ndarray) -> np.ndarray:
