@@ -9,12 +9,13 @@ with the fit's own problem (:mod:`.information`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from ftbsysid.design.information import (
+    MODE_STEP,
     BadDesignInput,
     Information,
     RunInfo,
@@ -191,7 +192,7 @@ def _step_state(step: Any, camp: Any, tables: StaticTables) -> StepState | None:
 
 
 def make_setting(camp: Any, db: Any, fit: Any, extra_paths: Sequence[Any] = (),
-                 with_modes: bool = True) -> tuple[Setting, list, dict]:
+                 with_modes: bool = True, tables: StaticTables | None = None) -> tuple[Setting, list, dict]:
     """The simulation setting of a fit: estimate, tables, modes over the runs' region
     (and that of ``extra_paths``: FreeRunData of candidate runs; none without
     ``with_modes``), noise.
@@ -207,7 +208,7 @@ def make_setting(camp: Any, db: Any, fit: Any, extra_paths: Sequence[Any] = (),
     outputs = tuple(doc.get("extra", {}).get("outputs", ("phi", "gamma")))
     data = prepare_free_runs(runs, outputs)
     names, theta, _, _ = _estimate(doc, runs[0])
-    tables = getattr(fit, "tables", None) or db.tables
+    tables = tables or getattr(fit, "tables", None) or db.tables
     modes = select_modes(db, list(data) + list(extra_paths), True)[0] if with_modes else ()
     packed = tuple(StaticTables(tables.phi, tables.gamma, tables.cmu, m.M_phi, m.M_gamma).packed() for m in modes)
     dt = float(data[0].t[1] - data[0].t[0])
@@ -218,8 +219,105 @@ def make_setting(camp: Any, db: Any, fit: Any, extra_paths: Sequence[Any] = (),
     return setting, data, doc
 
 
+#: Gauss-Newton passes that anchor the table to a fit document's paths, and the relative
+#: cost change that ends them early.
+ANCHOR_ITERATIONS = 6
+ANCHOR_RTOL = 1e-3
+
+
+def anchor_tables(setting: Setting, data: Sequence[Any], ics: np.ndarray,
+                  shifts: np.ndarray) -> tuple[Setting, np.ndarray, np.ndarray]:
+    """The table moved along its modes (prior N(0, 1)), and the runs' initial conditions
+    and clock offsets, so that the simulated runs follow the measured ones at the
+    estimate, as the fit's refined table does (a fit document holds the estimate but not
+    its refined table, and divergent runs leave the unrefined one's paths by far).
+
+    Gauss-Newton on (z, initial conditions, offsets) with theta held, the step halved
+    while the penalised cost grows.
+    """
+    K, ng = len(setting.modes), len(setting.names)
+    if not K:
+        return setting, ics, shifts
+    z = np.zeros(K)
+    base = setting.tables
+
+    def cost_of(st: Setting, ic: np.ndarray, sh: np.ndarray, zz: np.ndarray) -> tuple[float, Any, np.ndarray]:
+        prob = st.problem(list(data))
+        x = np.concatenate([st.theta[st.vary], ic.ravel(), sh])
+        r = ((prob.y - prob.outputs(x)) * prob.w).ravel()
+        return float(r @ r + zz @ zz), prob, x
+
+    def moved(zz: np.ndarray) -> Setting:
+        dphi = sum(zz[k] * m.M_phi for k, m in enumerate(setting.modes))
+        dgam = sum(zz[k] * m.M_gamma for k, m in enumerate(setting.modes))
+        return replace(setting, tables=StaticTables(base.phi, base.gamma, base.cmu, base.M_phi + dphi,
+                                                    base.M_gamma + dgam))
+
+    st = setting
+    f, prob, x = cost_of(st, ics, shifts, z)
+    for _ in range(ANCHOR_ITERATIONS):
+        S = prob.sensitivities(x, np.full(prob.n_x, 1e-6))
+        Sz = prob.mode_sensitivities(x, range(K), step=MODE_STEP)
+        J = np.concatenate([Sz, S[:, :, ng:]], axis=2) * prob.w[:, :, None]
+        J = J.reshape(-1, J.shape[2])
+        r = ((prob.y - prob.outputs(x)) * prob.w).ravel()
+        A = J.T @ J
+        A[:K, :K] += np.eye(K)
+        g = J.T @ r
+        g[:K] -= z
+        d = np.linalg.solve(A + 1e-9 * np.trace(A) / A.shape[0] * np.eye(A.shape[0]), g)
+        for lam in (1.0, 0.5, 0.25, 0.125):
+            zt = z + lam * d[:K]
+            ict = ics + lam * d[K:K + ics.size].reshape(ics.shape)
+            sht = shifts + lam * d[K + ics.size:]
+            stt = moved(zt)
+            ft, pt, xt = cost_of(stt, ict, sht, zt)
+            if ft < f:
+                break
+        else:
+            break
+        done = (f - ft) < ANCHOR_RTOL * f
+        z, ics, shifts, st, f, prob, x = zt, ict, sht, stt, ft, pt, xt
+        if done:
+            break
+    packed = tuple(StaticTables(st.tables.phi, st.tables.gamma, st.tables.cmu, m.M_phi, m.M_gamma).packed()
+                   for m in st.modes)
+    return replace(st, mode_packed=packed), ics, shifts
+
+
+def _doc_inflation(doc: Mapping[str, Any], names: Sequence[str]) -> np.ndarray | None:
+    """Coloured over white sigma per parameter as the fit document reports it (None when
+    it does not)."""
+    parts = doc.get("extra", {}).get("sigma_parts", {})
+    try:
+        out = np.array([float(parts[n]["crb"]) / float(parts[n]["white"]) for n in names])
+    except (KeyError, TypeError, ValueError, ZeroDivisionError):
+        return None
+    return out if np.all(np.isfinite(out) & (out > 0)) else None
+
+
+def start_conditions(doc: Mapping[str, Any], data: Sequence[Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Initial conditions (n, 4) [rad, rad/s] and clock offsets (n,) [s] of the runs from a
+    fit document (the runs' first guesses where it has none)."""
+    per = {p["run_id"]: p for p in doc.get("extra", {}).get("per_run", [])}
+    ics = np.array([[per.get(d.run_id, {}).get(k, v) for k, v in zip(("phi0", "gamma0", "phi_d0", "gamma_d0"), d.x0)]
+                    for d in data], float)
+    shifts = np.array([per.get(d.run_id, {}).get("clock_offset_s") or 0.0 for d in data], float)
+    return ics, shifts
+
+
+def anchored_setting(camp: Any, db: Any, fit: Any) -> tuple[Setting, list, np.ndarray, np.ndarray]:
+    """The setting with the table anchored to the fit's paths (:func:`anchor_tables`;
+    a result object brings its refined table), its runs, initial conditions and offsets."""
+    setting, data, doc = make_setting(camp, db, fit)
+    ics, shifts = start_conditions(doc, data)
+    if getattr(fit, "tables", None) is None:
+        setting, ics, shifts = anchor_tables(setting, data, ics, shifts)
+    return setting, data, ics, shifts
+
+
 def design_state(camp: Any, db: Any, fit: Any, step: Any = None, extra_paths: Sequence[Any] = (),
-                 coloured: bool = True) -> DesignState:
+                 coloured: bool = True, anchored: tuple[Any, ...] | None = None) -> DesignState:
     """The current estimate and the information of the campaign's free runs.
 
     Parameters
@@ -238,21 +336,25 @@ def design_state(camp: Any, db: Any, fit: Any, step: Any = None, extra_paths: Se
         Carry the coloured-residual inflation of the campaign's runs to the prediction
         (the fit's sigma does); without, the white bound (for an estimate that is not
         a fit of these runs, whose residuals mean nothing).
+    anchored : tuple, optional
+        ``anchored_setting(camp, db, fit)`` made already (its table, initial conditions
+        and offsets are used; default: made here).
 
     Returns
     -------
     DesignState
     """
-    setting, data, doc = make_setting(camp, db, fit, extra_paths)
+    an = anchored or anchored_setting(camp, db, fit)
+    setting, data, doc = make_setting(camp, db, fit, extra_paths, tables=an[0].tables)
     names, _, values, reported = _estimate(doc, camp.free[0])
-    per = {p["run_id"]: p for p in doc.get("extra", {}).get("per_run", [])}
-    ics = np.array([[per.get(d.run_id, {}).get(k, v) for k, v in zip(("phi0", "gamma0", "phi_d0", "gamma_d0"), d.x0)]
-                    for d in data], float)
-    shifts = np.array([per.get(d.run_id, {}).get("clock_offset_s") or 0.0 for d in data], float)
-    runs = run_information(setting, data, ics, shifts)
+    ics, shifts = an[2], an[3]
     ng, K = len(names), len(setting.modes)
-    cov_col, cov_white = coloured_covariance(ng, K, runs)
-    infl = np.sqrt(np.clip(np.diag(cov_col), 0, None) / np.where(np.diag(cov_white) > 0, np.diag(cov_white), 1.0))
+    infl = _doc_inflation(doc, names) if coloured else None
+    runs = run_information(setting, data, ics, shifts, sandwich=coloured and infl is None)
+    if coloured and infl is None:
+        cov_col, cov_white = coloured_covariance(ng, K, runs)
+        infl = np.sqrt(np.clip(np.diag(cov_col), 0, None) / np.where(np.diag(cov_white) > 0, np.diag(cov_white), 1.0))
+    infl = np.ones(ng) if infl is None else infl
     info = summed_information(ng, K, runs)
     ok = np.isfinite(infl) & (infl > 0) & coloured
     info = Information(ng, info.F, np.where(ok, infl, 1.0))

@@ -7,7 +7,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from ftbsysid.design.basis import LAGS, DesignState, design_state, fit_document, make_setting
+from ftbsysid.design.basis import LAGS, DesignState, anchored_setting, design_state, fit_document
 from ftbsysid.design.candidates import CandidateSet, FreeRelease, generate_candidates
 from ftbsysid.design.discriminate import discrimination, effect_arrays, fitted_magnitudes, parse_pair
 from ftbsysid.design.information import BadDesignInput, candidate_run, run_information
@@ -131,11 +131,13 @@ def _design(camp: Any, db: Any, fit: Any, step: Any, targets: str | None, discri
                              f"{cands.cheapest_min:.2f} min)")
     tick = progress or (lambda i, n, s: None)
     tick(0, 3, "candidate paths")
-    setting0, _, _ = make_setting(camp, db, fit, with_modes=False)
+    anchored = anchored_setting(camp, db, fit)
+    setting0 = anchored[0]
     sims = {c: candidate_run(setting0, f"cand_{i:03d}", math.radians(c.phi_deg), math.radians(c.gamma_deg), c.cmu)
             for i, c in enumerate(cands.releases)}
     tick(1, 3, "information of the campaign")
-    state = design_state(camp, db, fit, step, extra_paths=[d for d, _ in sims.values()], coloured=coloured)
+    state = design_state(camp, db, fit, step, extra_paths=[d for d, _ in sims.values()], coloured=coloured,
+                         anchored=anchored)
     tick(2, 3, "information of the candidates")
     rels = list(sims)
     infos = run_information(state.setting, [sims[c][0] for c in rels], np.array([sims[c][1] for c in rels]),

@@ -6,7 +6,8 @@ from its holds, over the region the runs visit) and per run its initial conditio
 suspension-clock offset. Each free run, simulated at the current estimate, gives its
 whitened sensitivities G (the fit's own compiled sensitivities and weights), hence its
 information ``G^T G`` over (theta, z, its own nuisances), and with its residuals'
-autocovariance the coloured-residual sandwich the fit's sigma uses. A hold measures
+autocovariance the coloured-residual sandwich (when the fit document does not give its
+own coloured over white ratio). A hold measures
 the table at its attitude, a linear function of z with the noise of a hold mean, so it
 adds a rank-two term to the information of z. Runs add: the predicted covariance
 after adding runs is the inverse of the summed information, marginal on theta.
@@ -33,6 +34,10 @@ BATCH_RUNS = 4
 STOP_MARGIN = np.radians(1.0)
 #: Shortest simulated candidate run [samples].
 MIN_SAMPLES = 100
+#: Step of the table modes' central differences [prior sigma]: small, because the
+#: information is the local derivative (a prior sigma moves a divergent run's path far
+#: outside the linear range).
+MODE_STEP = 0.01
 
 
 class BadDesignInput(ValueError):
@@ -183,7 +188,7 @@ def run_information(setting: Setting, data: Sequence[FreeRunData], ics: np.ndarr
         x = np.concatenate([setting.theta[setting.vary], np.asarray(ics[b: b + len(batch)], float).ravel(),
                             np.asarray(shifts[b: b + len(batch)], float)])
         S = prob.sensitivities(x, np.full(prob.n_x, 1e-6))
-        Sz = prob.mode_sensitivities(x, range(K)) if K else np.zeros((S.shape[0], prob.no, 0))
+        Sz = prob.mode_sensitivities(x, range(K), step=MODE_STEP) if K else np.zeros((S.shape[0], prob.no, 0))
         resid = (prob.y - prob.outputs(x)) * prob.w
         for r, d in enumerate(batch):
             a, e = prob.offsets[r], prob.offsets[r + 1]

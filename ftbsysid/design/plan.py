@@ -70,18 +70,28 @@ class _Current:
     lag_extra: dict[str, float] = field(default_factory=lambda: {n: 0.0 for n in LAGS})
 
 
-def predicted(state: DesignState, cur: _Current) -> tuple[dict[str, float], float]:
+def predicted(state: DesignState, cur: _Current, Cg: np.ndarray | None = None) -> tuple[dict[str, float], float]:
     """Predicted sigma per parameter (lags included) and the log-determinant of theta's
-    covariance (coloured)."""
-    C = cur.info.covariance()
+    scaled covariance (coloured); ``Cg``: theta's white covariance block if known."""
     ng = cur.info.ng
-    sig = cur.info.sigma(C)
+    if Cg is None:
+        Cg = cur.info.covariance()[:ng, :ng]
+    infl = cur.info.inflation
+    sig = infl * np.sqrt(np.clip(np.diag(Cg), 0.0, None))
     out = {n: float(s) for n, s in zip(state.setting.names, sig)}
     if state.steps is not None:
         out.update(state.steps.after(cur.lag_extra))
-    Cg = C[:ng, :ng] * np.outer(cur.info.inflation, cur.info.inflation)
-    sign, logdet = np.linalg.slogdet(Cg / np.outer(_scale(state), _scale(state)))
+    sc = _scale(state)
+    sign, logdet = np.linalg.slogdet(Cg * np.outer(infl / sc, infl / sc))
     return out, float(logdet if sign > 0 else np.inf)
+
+
+def _with_hold_block(C: np.ndarray, U: np.ndarray, ng: int) -> np.ndarray:
+    """Theta's block of the covariance after adding a hold's rank-two information
+    (Woodbury: no inverse of the whole information per candidate)."""
+    CU = C @ U
+    S = np.eye(U.shape[1]) + U.T @ CU
+    return C[:ng, :ng] - CU[:ng] @ np.linalg.solve(S, CU[:ng].T)
 
 
 def _scale(state: DesignState) -> np.ndarray:
@@ -157,26 +167,27 @@ def greedy(state: DesignState, cands: CandidateSet, free_infos: Mapping[Any, Run
     left = budget_min
     chosen: list[Choice] = []
 
-    def value(c: Any, cu: _Current) -> float:
+    def value(c: Any, cu: _Current, C: np.ndarray | None = None) -> float:
         if score is not None:
             return -score(c, cu)
-        s, ld = predicted(state, cu)
-        return objective(s, ld)
+        if isinstance(c, Hold) and C is not None:
+            return objective(*predicted(state, cu, _with_hold_block(C, _hold_columns(state, c), cu.info.ng)))
+        return objective(*predicted(state, _apply(state, cu, c, free_infos) if c is not None else cu))
 
     _COLUMNS.pop(id(state), None)
     f_now = value(None, cur) if score is None else 0.0
     while True:
         best = None
+        C = cur.info.covariance() if score is None else None
         for c in pool:
             if c.cost_min > left + 1e-9:
                 continue
-            nxt = _apply(state, cur, c, free_infos) if score is None else cur
-            gain = (f_now - value(c, nxt)) / c.cost_min
+            gain = (f_now - value(c, cur, C)) / c.cost_min
             if best is None or gain > best[0]:
-                best = (gain, c, nxt)
+                best = (gain, c)
         if best is None or best[0] <= 1e-12:
             break
-        _, c, nxt = best
+        c = best[1]
         before = predicted(state, cur)[0]
         cur = _apply(state, cur, c, free_infos)
         chosen.append(Choice(c, c.cost_min, _why(before, predicted(state, cur)[0], c)))
