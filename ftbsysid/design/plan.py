@@ -98,9 +98,12 @@ def _scale(state: DesignState) -> np.ndarray:
     return np.array([max(abs(state.values.get(n, 1.0)), 1e-12) for n in state.setting.names])
 
 
-def _hold_columns(state: DesignState, h: Hold) -> Any:
+def state_hold_columns(state: DesignState, h: Hold) -> Any:
     """A hold's whitened columns (:func:`hold_columns`), computed once per hold."""
-    cache = _COLUMNS.setdefault(id(state), {})
+    held = _COLUMNS.get(id(state))
+    if held is None or held[0] is not state:  # a new state may reuse a dead one's id
+        held = _COLUMNS[id(state)] = (state, {})
+    cache = held[1]
     if h not in cache:
         cache[h] = hold_columns(state.setting, math.radians(h.phi_deg), math.radians(h.gamma_deg), h.cmu,
                                 state.hold_noise(h.seconds))
@@ -108,13 +111,13 @@ def _hold_columns(state: DesignState, h: Hold) -> Any:
 
 
 #: Hold columns per design state (keyed by its id while the state lives: ``greedy`` clears it).
-_COLUMNS: dict[int, dict[Hold, Any]] = {}
+_COLUMNS: dict[int, tuple[DesignState, dict[Hold, Any]]] = {}
 
 
 def _apply(state: DesignState, cur: _Current, cand: Any, free_infos: Mapping[Any, RunInfo]) -> _Current:
     """The design with ``cand`` added."""
     if isinstance(cand, Hold):
-        return _Current(cur.info.with_hold(_hold_columns(state, cand)), cur.lag_extra)
+        return _Current(cur.info.with_hold(state_hold_columns(state, cand)), cur.lag_extra)
     if isinstance(cand, FreeRelease):
         return _Current(cur.info.with_run(free_infos[cand]), cur.lag_extra)
     if isinstance(cand, StepRun):
@@ -171,7 +174,7 @@ def greedy(state: DesignState, cands: CandidateSet, free_infos: Mapping[Any, Run
         if score is not None:
             return -score(c, cu)
         if isinstance(c, Hold) and C is not None:
-            return objective(*predicted(state, cu, _with_hold_block(C, _hold_columns(state, c), cu.info.ng)))
+            return objective(*predicted(state, cu, _with_hold_block(C, state_hold_columns(state, c), cu.info.ng)))
         return objective(*predicted(state, _apply(state, cu, c, free_infos) if c is not None else cu))
 
     _COLUMNS.pop(id(state), None)

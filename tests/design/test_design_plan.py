@@ -73,13 +73,13 @@ def test_hold_where_table_uncertain_beats_existing_hold(state) -> None:
     """A hold off the small plan's sweeps lowers the table's share of the sigmas far more
     than one repeating a campaign hold (the sweeps already pin the table there); the
     holds compared last as long as the campaign's."""
-    from ftbsysid.design.plan import _hold_columns
+    from ftbsysid.design.plan import state_hold_columns
 
     info = state.info
     rel = info.sigma()
 
     def gain(h: Hold) -> float:
-        after = info.with_hold(_hold_columns(state, h)).table_share()
+        after = info.with_hold(state_hold_columns(state, h)).table_share()
         return float(np.sum((info.table_share() / rel) ** 2) - np.sum((after / rel) ** 2))
 
     held = {(round(math.degrees(p)), round(math.degrees(g))) for p, g, _ in state.holds}
