@@ -31,12 +31,13 @@ def plane_figure(res: DesignResult) -> str:
     ax = fig.subplots(2, 2, sharex=True, sharey=True)
     for i, ch in enumerate(("M_phi", "M_gamma")):
         both = [np.asarray(ts.get(w, {}).get(ch, np.zeros((0, 0))), float) for w in ("now", "after")]
-        vmax = max((float(np.nanmax(b)) for b in both if b.size and np.isfinite(b).any()), default=1.0)
+        # the 95th percentile: the stops' few nodes would otherwise wash out the region's shades
+        vmax = max((float(np.nanpercentile(b, 95)) for b in both if b.size and np.isfinite(b).any()), default=1.0)
         for j, (when, arr) in enumerate(zip(("now", "after the plan"), both)):
             a = ax[i, j]
             if arr.size:
                 m = a.pcolormesh(ts["phi"], ts["gamma"], arr.T * 1e3, shading="nearest", cmap="Greys",
-                                 vmin=0.0, vmax=vmax * 1e3)
+                                 vmin=0.0, vmax=max(vmax, 1e-12) * 1e3)
                 fig.colorbar(m, ax=a, label=f"sigma of {ch} [mN m]")
             _overlay(a, res, planned=(j == 1))
             a.set_title(f"{ch} table, {when}")
