@@ -10,7 +10,6 @@ import pytest
 
 from ftbsysid.fits.gp import fit_gp, modes_from_cov
 from ftbsysid.fits.result import Provenance
-from ftbsysid.fits.static.common import MAX_MODES_ZERO
 
 DEG = math.pi / 180.0
 
@@ -110,11 +109,11 @@ def test_modes_reproduce_node_variance(built):
         v = db.node_std[ch] ** 2
         r = mv[ch][:, :, k0] / v[:, :, k0]
         assert np.all(r <= 1.0 + 1e-6)                 # modes never add variance
-        assert 0.8 < mv[ch][:, :, k0].sum() / v[:, :, k0].sum()   # truncated at MAX_MODES_ZERO modes
+        assert 0.8 < mv[ch][:, :, k0].sum() / v[:, :, k0].sum()   # truncated at 20 modes
         assert np.median(r[inside]) > 0.7
         assert 0.8 < mv[ch].sum() / v.sum() <= 1.0 + 1e-6
     n0 = sum(1 for m in db.modes if m.level == 0.0)
-    assert n0 <= 2 * MAX_MODES_ZERO
+    assert n0 <= 40
     # perturbed / sampled tables: Monte Carlo variance matches
     rng = np.random.default_rng(3)
     S = np.array([s.M_gamma[:, :, k0] for s in db.sample_tables(400, rng)])

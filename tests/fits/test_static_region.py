@@ -1,5 +1,4 @@
-"""Region modes at every blowing level the free runs use, on a stress tunnel-day campaign,
-and the table's model error beyond the no-blowing holds."""
+"""Region modes at every blowing level the free runs use, on a stress tunnel-day campaign."""
 
 import warnings
 
@@ -12,9 +11,6 @@ from ftbsysid.datasets.presets import OFF_PAPER_MODEL
 from ftbsysid.fits.free.data import prepare_free_runs
 from ftbsysid.fits.free.tables import select_modes
 from ftbsysid.fits.static import build_static_database, load_static_database
-from ftbsysid.fits.static.common import BEYOND_SLOPE_REL
-from ftbsysid.fits.static.geometry import hull_distance
-from ftbsysid.fits.static.modes import beyond_cov
 
 DEG = np.pi / 180.0
 
@@ -86,47 +82,3 @@ def test_surfaces_survive_the_file(day, tmp_path):
     m2, _ = select_modes(db2, data, True)
     assert len(m1) == len(m2)
     np.testing.assert_allclose(sum(m.M_gamma**2 for m in m2), sum(m.M_gamma**2 for m in m1), rtol=1e-8, atol=1e-18)
-
-
-@pytest.mark.slow
-def test_sigma_beyond_the_holds_covers_the_saturating_truth(day):
-    """Beyond the hull of the no-blowing holds the GP's linear mean overshoots a moment
-    that saturates (the stress family: the slope falls by half between 15 and 30 deg);
-    its own sd covers that only with the slope-change term (``beyond_cov``), and inside
-    the hull the term adds nothing."""
-    _, db, truth = day
-    tb = db.tables
-    k0 = int(np.flatnonzero(tb.cmu == 0.0)[0])
-    P, G = np.meshgrid(tb.phi, tb.gamma, indexing="ij")
-    zero = db.holds[db.holds["level"] == int(np.argmin([abs(lv["cmu"]) for lv in db.levels]))]
-    hull = np.column_stack([zero["phi"], zero["gamma"]]) / DEG
-    d = hull_distance(hull, np.column_stack([P.ravel(), G.ravel()]) / DEG).reshape(P.shape)
-    out, inside = d > 1.0, d <= 0.0
-    assert out.sum() > 100
-    for q, c in enumerate(("M_phi", "M_gamma")):
-        err = getattr(tb, c)[:, :, k0] - truth.spec.aero.gamma_moment(P, G, 0.0)[q]
-        sd = db.node_std[c][:, :, k0]
-        _, v_gp = db.gp0[c].predict(np.column_stack([P[inside], G[inside]])[:, list(db.gp0_dims)])
-        np.testing.assert_allclose(sd[inside], np.sqrt(v_gp), rtol=1e-6)
-        rms_z = float(np.sqrt(np.mean((err[out] / sd[out]) ** 2)))
-        assert 0.3 < rms_z < 1.3, (c, rms_z)
-    # the GP alone is too sure of its extrapolation there (measured: rms z 1.4-1.6 in M_phi)
-    _, v_out = db.gp0["M_phi"].predict(np.column_stack([P[out], G[out]])[:, list(db.gp0_dims)])
-    err = tb.M_phi[:, :, k0] - truth.spec.aero.gamma_moment(P, G, 0.0)[0]
-    assert float(np.sqrt(np.mean(err[out] ** 2 / v_out))) > 1.3
-
-
-def test_beyond_cov_grows_with_the_offset_along_each_slope():
-    """sd = BEYOND_SLOPE_REL * hypot(S_phi d_phi, S_gamma d_gamma) outside the hull,
-    zero inside (the square [-10, 10] deg here)."""
-    sq = np.array([[-10, -10], [-10, 10], [10, -10], [10, 10]], float) * DEG
-    P = np.array([[0, 0], [9, 0], [15, 0], [20, 0], [0, 15], [0, 20]], float) * DEG
-    slope = np.array([0.2, 0.05])
-    sd = np.sqrt(np.diag(beyond_cov(P, sq, slope)))
-    np.testing.assert_allclose(sd[:2], 0.0, atol=1e-15)
-    np.testing.assert_allclose(sd[2:], BEYOND_SLOPE_REL * np.array([0.2 * 5, 0.2 * 10, 0.05 * 5, 0.05 * 10]) * DEG,
-                               rtol=1e-9)
-    C = beyond_cov(P, sq, slope)
-    assert np.all(np.linalg.eigvalsh(C) > -1e-18)
-    # neighbours beyond the hull are correlated (one smooth slope change), not independent
-    assert C[2, 3] / (sd[2] * sd[3]) > 0.5

@@ -10,7 +10,7 @@ GRID_STEP = 2.5 * DEG          # default table spacing [rad]
 GRID_MARGIN = 10.0 * DEG       # default extension of the tables beyond the holds [rad]
 DIM_SPAN = 2.0 * DEG           # a level "spans" an attitude variable beyond this range [rad]
 N_OWN_HYPER = 8                # holds a level needs for its own hyperparameter fit
-MAX_MODES_ZERO = 40            # no-blowing perturbation modes per channel, at most
+MAX_MODES_ZERO = 20            # no-blowing perturbation modes per channel, at most
 MAX_MODES_LEVEL = 4            # perturbation modes per channel and blowing level, at most
 MODE_FRACTION = 0.99           # share of the (correlation) trace the modes keep
 WINDOW = 12.0 * DEG            # local-regression half-window about the equilibrium [rad]
@@ -19,8 +19,6 @@ LS_MIN = 1.5 * DEG             # shortest GP length scale [rad]
 LS_MAX_SPAN = 1.0              # longest length scale, as a fraction of the holds' span
 CROSS_REL = 0.2                # prior rms of a blowing increment's change off its sweeps, relative [-]
 CROSS_WIDTH = 15.0 * DEG       # distance from a sweep over which that change grows to full size [rad]
-BEYOND_SLOPE_REL = 0.5         # prior sd of the no-blowing slope's change beyond the holds, relative [-]
-BEYOND_LS = 10.0 * DEG         # correlation length of that change along the attitude plane [rad]
 
 
 class StaticFitError(ValueError):

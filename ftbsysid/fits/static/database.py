@@ -134,8 +134,7 @@ class StaticDatabase(ResultView):
                 raise NoLevelSurfaces(f"C_mu {cu:.4g}: no blowing level of the database with its surfaces")
             m = cmu == cu
             boxes[k] = (node_span(tb.phi, phi[m], margin), node_span(tb.gamma, gamma[m], margin))
-        return region_level_modes(tb, self.gp0, self.gp0_dims, k0, self.surfaces, boxes, frac, max_modes,
-                                  hull0=self._zero_holds)
+        return region_level_modes(tb, self.gp0, self.gp0_dims, k0, self.surfaces, boxes, frac, max_modes)
 
     @cached_property
     def _stacks(self) -> tuple[np.ndarray, np.ndarray]:
@@ -176,15 +175,6 @@ class StaticDatabase(ResultView):
         lv = h["level"].to_numpy(int)
         P = np.column_stack([h["phi"].to_numpy(float), h["gamma"].to_numpy(float)]) / DEG
         return [P[lv == k] for k in range(len(self.levels))]
-
-    @cached_property
-    def _zero_holds(self) -> np.ndarray:
-        """(m, 2) attitudes [rad] of the no-blowing level's holds."""
-        h = self.holds
-        vals = np.array([lv["cmu"] for lv in self.levels])
-        k = int(np.argmin(np.abs(vals)))
-        m = h["level"].to_numpy(int) == k
-        return np.column_stack([h["phi"].to_numpy(float)[m], h["gamma"].to_numpy(float)[m]])
 
     def _level_of(self, c: float) -> list[int]:
         vals = np.array([lv["cmu"] for lv in self.levels])

@@ -81,40 +81,6 @@ def hull_distance(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
         return _segment_distance(Q, c + s.min() * u, c + s.max() * u)
 
 
-def _segment_offset(Q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ab = b - a
-    L2 = float(ab @ ab)
-    t = np.clip(((Q - a) @ ab) / L2, 0.0, 1.0) if L2 > 0 else np.zeros(Q.shape[0])
-    return Q - (a + t[:, None] * ab)
-
-
-def hull_offset(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """Vectors (m, 2) from the nearest point of the convex hull of P (n, 2) to the points
-    Q (m, 2); zero inside. Same unit as the points; a collinear P has a segment as its
-    hull, a single point is its own hull."""
-    Q = np.atleast_2d(np.asarray(Q, float))
-    P = np.unique(np.asarray(P, float), axis=0)
-    if P.shape[0] == 0:
-        raise ValueError("hull_offset: no hull points")
-    if P.shape[0] == 1:
-        return Q - P[0]
-    try:
-        from scipy.spatial import ConvexHull
-
-        h = ConvexHull(P)
-        V = P[h.vertices]
-        inside = np.all(Q @ h.equations[:, :2].T + h.equations[:, 2] <= 1e-9, axis=1)
-        offs = np.stack([_segment_offset(Q, V[i], V[(i + 1) % len(V)]) for i in range(len(V))])
-        best = np.argmin(np.hypot(offs[..., 0], offs[..., 1]), axis=0)
-        off = offs[best, np.arange(Q.shape[0])]
-        return np.where(inside[:, None], 0.0, off)
-    except Exception:  # collinear: the hull is a segment
-        c = P.mean(0)
-        u = np.linalg.svd(P - c)[2][0]
-        s = (P - c) @ u
-        return _segment_offset(Q, c + s.min() * u, c + s.max() * u)
-
-
 def hull_vertices(P: np.ndarray) -> list[list[float]]:
     """Vertices of the convex hull of the points P (n, 2), or the distinct points when
     they have no two-dimensional hull."""

@@ -7,14 +7,6 @@ holds nearly independent of ``M0``), ``e_c`` the increment GP's own error (indep
 per level). Modes: leading eigenvectors of the ``e0`` covariance on the nodes (each
 touches every level) and of each ``e_c`` (each touches its level only), so that
 ``tables + sum_k z_k mode_k`` with ``z ~ N(0, I)`` draws from the posterior.
-
-Beyond the hull of the no-blowing holds the GP extrapolates with its linear mean, while
-the rig's moments saturate there (the local slope can fall by half within 15 deg), so
-``e0`` gets a model-error term that the holds cannot inform: a change of slope of prior
-sd ``BEYOND_SLOPE_REL`` times the surface's rms slope over the holds along each
-attitude, so the error grows with the offset ``(d_phi, d_gamma)`` from the hull as
-``BEYOND_SLOPE_REL * hypot(S_phi d_phi, S_gamma d_gamma)``, smooth over ``BEYOND_LS``
-(:func:`beyond_cov`). It is zero inside the hull, where the holds measure the table.
 """
 
 from __future__ import annotations
@@ -23,10 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ftbsysid.fits.gp import matern52, modes_from_cov
-from ftbsysid.fits.static.common import (BEYOND_LS, BEYOND_SLOPE_REL, CHANNELS, DEG, MAX_MODES_LEVEL,
-                                         MAX_MODES_ZERO, MODE_FRACTION)
-from ftbsysid.fits.static.geometry import hull_distance, hull_offset
+from ftbsysid.fits.gp import modes_from_cov
+from ftbsysid.fits.static.common import CHANNELS, MAX_MODES_LEVEL, MAX_MODES_ZERO, MODE_FRACTION
 from ftbsysid.fits.static.surfaces import Level
 from ftbsysid.model.tables import StaticTables
 
@@ -89,31 +79,6 @@ class NodePosterior:
     X_blown: np.ndarray
 
 
-def rms_slope(ax_phi: np.ndarray, ax_gamma: np.ndarray, M: np.ndarray, inside: np.ndarray) -> np.ndarray:
-    """Rms over the nodes ``inside`` of the node surface ``M``'s (n_phi, n_gamma) slope
-    along phi and along gamma, (2,) [N m/rad]."""
-    grads = np.gradient(M, ax_phi, ax_gamma, edge_order=1)
-    m = inside.ravel()
-    if not m.any():
-        return np.zeros(2)
-    return np.array([float(np.sqrt(np.mean(g.ravel()[m] ** 2))) for g in grads])
-
-
-def beyond_cov(P: np.ndarray, hull: np.ndarray, slope: np.ndarray) -> np.ndarray:
-    """Model-error covariance [N^2 m^2] of the no-blowing surface at the attitudes P
-    (n, 2) [rad] outside the hull of the holds ``hull`` (m, 2) [rad] (module docstring).
-
-    At the offset ``(d_phi, d_gamma)`` [rad] from the hull the error's sd is
-    ``BEYOND_SLOPE_REL * hypot(slope[0] d_phi, slope[1] d_gamma)``, correlated by a
-    Matern-5/2 of length ``BEYOND_LS``; zero inside.
-    """
-    off = hull_offset(hull / DEG, P / DEG) * DEG
-    sd = BEYOND_SLOPE_REL * np.hypot(slope[0] * off[:, 0], slope[1] * off[:, 1])
-    if not np.any(sd > 0):
-        return np.zeros((P.shape[0], P.shape[0]))
-    return np.outer(sd, sd) * matern52(P, P, np.full(2, BEYOND_LS), 1.0)
-
-
 def _blown_holds(others: list[Level], X: np.ndarray) -> tuple[np.ndarray, dict[int, slice]]:
     """Attitudes of the blowing levels' holds, stacked, and each level's slice of them."""
     idx = np.concatenate([lv.idx for lv in others]) if others else np.zeros(0, int)
@@ -138,13 +103,11 @@ def _active_nodes(pax: np.ndarray, gax: np.ndarray,
     }
 
 
-def _channel_posterior(c: str, zero: Level, others: list[Level], Xn: np.ndarray, X_all: np.ndarray,
-                       axes: tuple[np.ndarray, np.ndarray], X_blown: np.ndarray, pos: dict[int, slice],
-                       active: dict, M: np.ndarray, V: np.ndarray) -> tuple[list[TableMode], list[TableMode]]:
+def _channel_posterior(c: str, zero: Level, others: list[Level], Xn: np.ndarray,
+                       X_blown: np.ndarray, pos: dict[int, slice], active: dict,
+                       M: np.ndarray, V: np.ndarray) -> tuple[list[TableMode], list[TableMode]]:
     """Fill one channel's node means ``M`` and variances ``V`` [N m, N^2 m^2] (n_p, n_g,
-    n_c) for every level; return its no-blowing modes and its levels' own modes.
-    ``X_all`` holds every hold's attitude, ``axes`` the tables' (phi, gamma) axes [rad]."""
-    pax, gax = axes
+    n_c) for every level; return its no-blowing modes and its levels' own modes."""
     n_p, n_g, n_c = M.shape
     N = Xn.shape[0]
     k0 = zero.k
@@ -154,14 +117,6 @@ def _channel_posterior(c: str, zero: Level, others: list[Level], Xn: np.ndarray,
     mu, S_nn = g0.predict(Xn[:, zd], full_cov=True)
     S_xn = g0.joint_cov(X_blown[:, zd], Xn[:, zd]) if X_blown.size else np.zeros((0, N))
     S_xx = g0.joint_cov(X_blown[:, zd], X_blown[:, zd]) if X_blown.size else np.zeros((0, 0))
-    # the model error beyond the no-blowing holds, jointly over the nodes and the blown
-    # holds (a blown hold just outside that hull measures its increment against it)
-    hull0 = X_all[zero.idx]
-    inside = (hull_distance(hull0 / DEG, Xn / DEG) <= 0.0).reshape(n_p, n_g)
-    B = beyond_cov(np.vstack([Xn, X_blown]), hull0, rms_slope(pax, gax, mu.reshape(n_p, n_g), inside))
-    S_nn = S_nn + B[:N, :N]
-    S_xn = S_xn + B[N:, :N]
-    S_xx = S_xx + B[N:, N:]
     M[:, :, k0] = mu.reshape(n_p, n_g)
     V[:, :, k0] = np.diag(S_nn).reshape(n_p, n_g)
     U0, lam0 = modes_from_cov(S_nn, MODE_FRACTION, MAX_MODES_ZERO)
@@ -216,7 +171,7 @@ def node_posterior(levels: list[Level], zero: Level, values: np.ndarray, X: np.n
     modes: list[TableMode] = []
     level_modes: list[TableMode] = []
     for c in CHANNELS:
-        zm, lm = _channel_posterior(c, zero, others, Xn, X, (pax, gax), X_blown, pos, active, M[c], V[c])
+        zm, lm = _channel_posterior(c, zero, others, Xn, X_blown, pos, active, M[c], V[c])
         modes += zm
         level_modes += lm
     modes += level_modes

@@ -6,9 +6,6 @@ the increment GP's kriging weights at its holds ``X_c``, plus the increment's ow
 Over the nodes of each level's region these errors are jointly Gaussian; their
 covariance is decomposed afresh, so that one set of modes moves the no-blowing slice
 and the blown slices together, as the posterior correlates them.
-
-Beyond the hull of the no-blowing holds ``e0`` includes the model-error term of
-:func:`ftbsysid.fits.static.modes.beyond_cov`, as the node posterior does.
 """
 
 from __future__ import annotations
@@ -19,9 +16,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ftbsysid.fits.gp import GP, modes_from_cov
-from ftbsysid.fits.static.common import CHANNELS, DEG
-from ftbsysid.fits.static.geometry import hull_distance
-from ftbsysid.fits.static.modes import TableMode, beyond_cov, rms_slope
+from ftbsysid.fits.static.common import CHANNELS
+from ftbsysid.fits.static.modes import TableMode
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,7 +64,7 @@ def _blocks(tables: Any, boxes: Mapping[int, tuple[np.ndarray, np.ndarray]]) -> 
 def region_level_modes(tables: Any, gp0: Mapping[str, GP], dims0: Sequence[int], k0: int,
                        surfaces: Mapping[int, LevelSurface],
                        boxes: Mapping[int, tuple[np.ndarray, np.ndarray]], frac: float,
-                       max_modes: int, hull0: np.ndarray | None = None) -> tuple[TableMode, ...]:
+                       max_modes: int) -> tuple[TableMode, ...]:
     """Joint posterior modes of the table over each level's box of nodes.
 
     Parameters
@@ -85,9 +81,6 @@ def region_level_modes(tables: Any, gp0: Mapping[str, GP], dims0: Sequence[int],
         Level index -> (phi node indices, gamma node indices) of its region.
     frac, max_modes
         Share of the (correlation) trace kept and most modes per channel.
-    hull0 : ndarray, optional
-        (m, 2) attitudes [rad] of the no-blowing holds: beyond their hull the
-        no-blowing error gets the model-error term of :func:`beyond_cov`.
 
     Returns
     -------
@@ -103,14 +96,10 @@ def region_level_modes(tables: Any, gp0: Mapping[str, GP], dims0: Sequence[int],
     n_rows = sum(idx.size for _, idx in blocks)
     P = np.vstack([nodes[idx] for _, idx in blocks] + X_hold)
     shape = tables.M_phi.shape
-    inside0 = (hull_distance(hull0 / DEG, nodes / DEG) <= 0.0).reshape(shape[:2]) if hull0 is not None else None
     out: list[TableMode] = []
     for c in CHANNELS:
         g0 = gp0[c]
         S0 = g0.joint_cov(P[:, list(dims0)], P[:, list(dims0)])
-        if hull0 is not None:
-            M0 = getattr(tables, c)[:, :, k0]
-            S0 = S0 + beyond_cov(P, hull0, rms_slope(tables.phi, tables.gamma, M0, inside0))
         L = np.zeros((n_rows, P.shape[0]))
         L[np.arange(n_rows), np.arange(n_rows)] = 1.0
         own = np.zeros((n_rows, n_rows))
