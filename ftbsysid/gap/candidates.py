@@ -8,8 +8,11 @@ independent tasks, ``(candidate, fold)``, run by an executor (an
 by default):
 
 1. full fits: the base model and every testable candidate on all runs (warm-started
-   from the base refit, a small and a typical magnitude; and from the base model as
-   given, at the best point of a coarse scan of the magnitude; the lowest cost kept);
+   from the base refit at the screen's Gauss-Newton step of the effect and its mirror
+   when the effect's sign is free (:func:`ftbsysid.gap.starts.projection_starts`), at
+   a small and at a typical magnitude; and from the base model as given, at the best
+   point of a coarse scan of the magnitude; the lowest cost kept, and which start it
+   came from, ``start``);
 2. fold fits: the same on the training runs of each fold (warm-started from the full
    fit of that candidate), then on every withheld run only its initial conditions are
    fitted with the model held, and its residual is kept. The folds are by run,
@@ -33,7 +36,7 @@ Scores (all in units of the noise floor, so the cost is a chi-square):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -98,6 +101,9 @@ class Task:
     max_nfev: int
     floor: RefitResult | None = None  # the base fit on the same runs (full fits only)
     starts: tuple[Mapping[str, float], ...] = ()  # several starting values of the effect (lowest wins)
+    # starts tried before ``starts``, each (label, values): the screen's Gauss-Newton step
+    # (starts.projection_starts); plain warm starts, like the first of ``starts``
+    projected: tuple[tuple[str, Mapping[str, float]], ...] = ()
     horizons: tuple[float, ...] = (1.0,)
     warm_shifts: Mapping[str, float] = field(default_factory=dict)  # run_id -> clock offset [s]
     scan: bool = False  # one more start: the best point of a coarse scan (refit.scan_start)
@@ -117,7 +123,9 @@ def run_task(task: Task, data: GapData, tables: StaticTables) -> TaskResult:
     """Do one task (pure function of its arguments: safe to ship to a worker)."""
     train = data.subset(task.train)
     fit = None
-    starts = [(task.warm_theta, st) for st in (task.starts or (task.warm_values,))]
+    labels = ("small", "typical") if len(task.starts) == 2 else tuple(f"start_{i}" for i in range(len(task.starts)))
+    starts = [(task.warm_theta, st, lab) for st, lab in zip(task.starts, labels)] or \
+        [(task.warm_theta, task.warm_values, "warm")]
     if task.scan and task.effect is not None:
         # one more start, in the basin a coarse scan over the realistic range picks (the
         # model held): a large effect moves the motion so much that a local refit from a
@@ -130,25 +138,28 @@ def run_task(task: Task, data: GapData, tables: StaticTables) -> TaskResult:
         given = task.given_theta if task.given_theta is not None else task.warm_theta
         best, _c = scan_start(train, tables, given, task.effect, task.warm_ics, task.warm_shifts, fixed=task.fixed)
         if any(v != 0.0 for v in best.values()):
-            starts.append((given, best))
-    for i, (th0, start) in enumerate(starts):
+            starts.append((given, best, "scan"))
+    n_plain = len(task.projected) + 1
+    starts = [(task.warm_theta, st, lab) for lab, st in task.projected] + starts
+    for i, (th0, start, label) in enumerate(starts):
         # the first start is a plain warm start (a small effect on top of a fitted base);
         # the others go through the horizons (an effect that changes the motion a lot:
         # fit the first part of each run first). Horizons on the first start would move a
         # base fitted on whole runs off its optimum for nothing.
-        hz = task.horizons if (i > 0 or not task.starts) else (1.0,)
+        # The projected starts are small effects on top of the fitted base too.
+        hz = task.horizons if (i >= n_plain or not task.starts) else (1.0,)
         f = refit(train, tables, th0, task.effect, ics=task.warm_ics, start=start or None,
                   max_nfev=task.max_nfev, horizons=hz, shifts=task.warm_shifts, fixed=task.fixed,
                   anchor=task.anchor or None)
         if fit is None or f.chi2 < fit.chi2:
-            fit = f
+            fit = replace(f, start=label)
     if task.effect is not None and task.floor is not None and fit.chi2 > task.floor.chi2:
         # the augmented model contains the base (magnitudes 0): its optimum cannot be
         # worse; the refit ended in a worse basin, so the best it can do is the base
         off = {f: 0.0 for f in effect_fields(task.effect)}
         fit = RefitResult(task.effect, task.floor.theta, off, task.floor.ics, task.floor.chi2, task.floor.n,
                           task.floor.n_params + len(off), np.full((len(off), len(off)), np.nan), task.floor.converged,
-                          fit.nfev, task.floor.shifts, floored=True, fixed=dict(task.fixed))
+                          fit.nfev, task.floor.shifts, floored=True, fixed=dict(task.fixed), start="base")
     held: dict[str, np.ndarray] = {}
     if task.test:
         test = data.subset(task.test)
@@ -237,6 +248,7 @@ class CandidateScore:
     shrink_by_channel: Mapping[str, float | None] = field(default_factory=dict)  # channel -> share removed [-]
     note: str = ""  # why a candidate that passed the tests does not qualify
     screen: Mapping[str, Any] | None = None  # the screen's prediction (ftbsysid.gap.screen.Screen.to_dict)
+    start: str = ""  # which start of the full fit won (ftbsysid.gap.starts.START_LABELS)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -247,7 +259,7 @@ class CandidateScore:
             "shrink_in_region": self.region_shrink, "rms_before": dict(self.rms_before),
             "rms_after": dict(self.rms_after), "explains": self.qualifies,
             "gap_closed_channel": self.gap_closed_channel, "shrink_by_channel": dict(self.shrink_by_channel),
-            "note": self.note, "screen": self.screen,
+            "note": self.note, "screen": self.screen, "start": self.start,
         }
 
 

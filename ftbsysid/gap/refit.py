@@ -86,6 +86,9 @@ class RefitResult(ResultView):
     unfitted : tuple of str
         Fields of ``effect`` held at 0 because no run of the fit informs them
         (:func:`unfitted_fields`); their rows of ``cov_effect`` are NaN.
+    start : str
+        Which start of a candidate's full fit won
+        (:data:`ftbsysid.gap.starts.START_LABELS`; "" where only one was tried).
     """
 
     effect: str | None
@@ -104,6 +107,7 @@ class RefitResult(ResultView):
     cov_model: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     model_names: tuple[str, ...] = ()
     unfitted: tuple[str, ...] = ()
+    start: str = ""
 
     @property
     def fitted(self) -> tuple[str, ...]:
@@ -146,7 +150,7 @@ class RefitResult(ResultView):
                        status="ok" if self.converged else "not converged", n_data=int(self.n),
                        chisqr=float(self.chi2), nvarys=int(self.n_params))
         return FitResult(kind="gap_refit", parameters=params, fit=info,
-                         extra={"effect": self.effect, "floored": bool(self.floored)})
+                         extra={"effect": self.effect, "floored": bool(self.floored), "start": self.start})
 
     def effects(self) -> Effects:
         vals = {**dict(self.fixed), **dict(self.values)}

@@ -163,6 +163,7 @@ class GapResult:
             pv = ", ".join(f"{k}={e['value']:.3g}" for k, e in c.parameters.items())
             cands.append(f"  {c.rank:2d}. {c.name:26s} gain {c.heldout_gain:9.1f}  closed {100 * c.gap_closed:5.1f} %"
                          f" {c.gap_closed_channel or '':8s}  dAIC {c.d_aic:9.1f}  p {c.p_value:.1e}  {pv}"
+                         f"{'  (start ' + c.start + ')' if c.start else ''}"
                          f"{'  <- explains' if c.qualifies else ''}{'  (' + c.note + ')' if c.note else ''}")
         cands += [f"  untestable: {n}: {why}" for n, why in self.untestable.items()]
         blocks.append(("candidates (held-out chi2 gain [noise units], share of the held-out excess above noise "

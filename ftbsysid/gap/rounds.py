@@ -28,7 +28,7 @@ from ftbsysid.gap.refit import RefitResult, residuals_by_run
 from ftbsysid.gap.residuals import Finding
 from ftbsysid.gap.screen import screen_candidates, screened_out
 from ftbsysid.gap.scoring import affected_runs, channel_shrink, gap_closed, region_shrink
-from ftbsysid.gap.starts import effect_start, effect_starts
+from ftbsysid.gap.starts import effect_start, effect_starts, projection_starts
 from ftbsysid.model import StaticTables
 
 __all__ = ["Round", "run_round", "score_candidate"]
@@ -75,12 +75,16 @@ def run_round(settings: Any, data: GapData, tables: StaticTables, theta: np.ndar
     s = settings
     fixed = {**dict(base_fit.fixed), **dict(base_fit.values)}
     # full refits only for the candidates whose screened held-out gain could matter; the
-    # others are the reference model (ftbsysid.gap.screen)
-    screens = screen_candidates(s, data, tables, base_fit, fixed, names, splits, colour) if s.screen else {}
-    refitted = [n for n in names if n not in screens or screens[n].refitted]
+    # others are the reference model (ftbsysid.gap.screen). The screen's Gauss-Newton
+    # step is every refit's first start (a small effect the base partly absorbed lies
+    # in the basin of 0 from the small and typical starts), so it runs without the
+    # screening too.
+    screens = screen_candidates(s, data, tables, base_fit, fixed, names, splits, colour)
+    refitted = [n for n in names if not s.screen or screens[n].refitted]
     full_tasks = [Task(n, -1, data.run_ids, (), base_fit.theta, effect_start(n), base_fit.ics, s.max_nfev,
                        floor=base_fit, starts=effect_starts(n), horizons=tuple(s.horizons),
-                       warm_shifts=base_fit.shifts, scan=True, given_theta=theta, fixed=fixed)
+                       warm_shifts=base_fit.shifts, scan=True, given_theta=theta, fixed=fixed,
+                       projected=projection_starts(n, screens[n].start))
                   for n in refitted]
     full = {r.task.effect: r.fit for r in run_tasks(full_tasks, data, tables, executor)}
     full.update({n: screened_out(base_fit, n, fixed) for n in names if n not in full})
@@ -102,7 +106,8 @@ def run_round(settings: Any, data: GapData, tables: StaticTables, theta: np.ndar
         scores.append(score_candidate(s, data, n, full[n], base_fit, base_ho, held.get(n, {}), aff, rms_b, colour,
                                       top))
     # held-out gains are comparable between candidates (unaffected runs add 0)
-    scores = [replace(c, screen=screens[c.name].to_dict()) if c.name in screens else c for c in scores]
+    if s.screen:
+        scores = [replace(c, screen=screens[c.name].to_dict()) if c.name in screens else c for c in scores]
     scores.sort(key=lambda c: (not c.qualifies, -c.heldout_gain))
     scores = [_ranked(c, i + 1) for i, c in enumerate(scores)]
     return Round(full=full, held=held, scores=scores, aff_gap=aff_gap, affected=affected)
@@ -165,4 +170,4 @@ def score_candidate(s: Any, data: GapData, name: str, f: RefitResult, base_fit: 
         heldout_gain=gain, gap_closed=closed, d_aic=(f.chi2 + 2 * k) - base_fit.chi2,
         d_bic=(f.chi2 + k * math.log(max(f.n, 1))) - base_fit.chi2, lr=lr, p_value=p, p_value_note=note,
         region_shrink=shrink, rms_before=rms_b, rms_after=channel_rms(data, ho), qualifies=q,
-        gap_closed_channel=closed_ch, shrink_by_channel=channel_shrink(data, base_ho, ho))
+        gap_closed_channel=closed_ch, shrink_by_channel=channel_shrink(data, base_ho, ho), start=f.start)

@@ -36,7 +36,7 @@ iteration of one refit.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -49,8 +49,8 @@ from ftbsysid.gap.starts import EFFECT_BOUNDS, effect_start, unfitted_fields
 from ftbsysid.model import StaticTables
 from ftbsysid.model.effects import EFFECTS, Effects
 
-__all__ = ["KEEP_BAR", "KEEP_FACTOR", "KEEP_TOP", "AFFECT", "Screen", "keep", "screen_candidates",
-           "screened_out"]
+__all__ = ["KEEP_BAR", "KEEP_FACTOR", "KEEP_TOP", "AFFECT", "SECANT_FLOOR", "SECANT_ITERATIONS", "SECANT_RTOL",
+           "Screen", "gauss_newton_start", "keep", "screen_candidates", "screened_out"]
 
 #: Candidates always refitted: the best this many by screened gain.
 KEEP_TOP = 3
@@ -89,6 +89,13 @@ class Screen:
         Rank by ``gain`` among the round's candidates (1: best).
     refitted : bool
         Whether the candidate got full refits (:func:`keep`).
+    start : dict
+        The Gauss-Newton step on all runs with the effect's column a secant to the step
+        itself (:func:`gauss_newton_start`): the first start of the full refits
+        [their units]; empty for a candidate not refitted.
+    start_se : dict
+        Its standard errors (white bound times the root of the noise colour) [their
+        units].
     """
 
     name: str
@@ -98,10 +105,13 @@ class Screen:
     checked: float = 0.0
     rank: int = 0
     refitted: bool = True
+    start: Mapping[str, float] = field(default_factory=dict)
+    start_se: Mapping[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {"gain": self.gain, "lr": self.lr, "estimate": dict(self.estimate), "checked": self.checked,
-                "rank": self.rank, "refitted": self.refitted}
+                "rank": self.rank, "refitted": self.refitted, "start": dict(self.start),
+                "start_se": dict(self.start_se)}
 
 
 @dataclass(frozen=True)
@@ -120,6 +130,10 @@ class _Blocks:
     x: np.ndarray  # the reference's parameter vector in it
     chi_ref: float  # its chi-square (the prior rows included)
     n_e: int  # columns of all candidates together
+    J: np.ndarray  # the reference's Jacobian (for the Gauss-Newton start's own columns)
+    r0: np.ndarray  # its residual
+    rows: Sequence[np.ndarray]  # per run, its rows of J
+    own_j: Sequence[np.ndarray]  # per run, its nuisance columns of J
 
 
 def _blocks(data: GapData, tables: StaticTables, ref: RefitResult, fixed: Mapping[str, float],
@@ -181,7 +195,7 @@ def _blocks(data: GapData, tables: StaticTables, ref: RefitResult, fixed: Mappin
         K[i][np.ix_(g, g)] = gram(A)[0]
     own_g = [n_e + oc for oc in own]
     return _Blocks(K=K, n_g=n_g, ecols=ecols, efields=efields, own=own_g, moved=moved, run_ids=data.run_ids,
-                   prob=prob, x=x, chi_ref=float(r0 @ r0), n_e=n_e)
+                   prob=prob, x=x, chi_ref=float(r0 @ r0), n_e=n_e, J=J, r0=r0, rows=rows, own_j=own)
 
 
 def _scaled_inverse(H: np.ndarray) -> np.ndarray:
@@ -321,9 +335,97 @@ def screen_candidates(settings: Any, data: GapData, tables: StaticTables, ref: R
     out = {}
     for i, (n, k) in enumerate(zip(order, kept)):
         checked = c0 - _step_chi2(bl, raw[n][3], raw[n][2]) if raw[n][2] else 0.0
-        out[n] = Screen(n, raw[n][0], raw[n][1], raw[n][2], checked, rank=i + 1,
-                        refitted=bool(k or not trusted or checked >= KEEP_BAR * bar))
+        refit_it = bool(k or not trusted or checked >= KEEP_BAR * bar)
+        # the start only where a refit uses it (each secant costs a simulation of the runs)
+        st, se = gauss_newton_start(bl, n, raw[n][2], colour) if (refit_it or not settings.screen) else ({}, {})
+        out[n] = Screen(n, raw[n][0], raw[n][1], raw[n][2], checked, rank=i + 1, refitted=refit_it, start=st,
+                        start_se=se)
     return out
+
+
+def _secant_columns(bl: _Blocks, name: str, ends: Mapping[str, float]) -> np.ndarray:
+    """The residual's change from the reference to effect ``name`` with each field of
+    ``ends`` at its value (one column per field; the effect's shapes typical, its
+    other magnitudes off)."""
+    on, spec = Effects.only(name), EFFECTS[name]
+    shapes = {k: float(getattr(on, k)) for k in spec.fields if k not in spec.magnitude_fields}
+    base = dict(bl.prob.evalues0)
+    cols = []
+    for f, u in ends.items():
+        bl.prob.evalues0 = {**base, **shapes, f: float(u)}
+        try:
+            c = bl.prob.residual(bl.x) - bl.r0
+        finally:
+            bl.prob.evalues0 = base
+        cols.append(np.where(np.isfinite(c), c, 0.0))
+    return np.column_stack(cols)
+
+
+def _step_on_all(bl: _Blocks, E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The Gauss-Newton step on all runs over the reference's globals, every run's own
+    nuisances and the columns ``E``: the multipliers of ``E``'s columns and their
+    inverse normal matrix (white noise)."""
+    n_g, m = bl.n_g, E.shape[1]
+    n_own = sum(oc.size for oc in bl.own_j)
+    D = n_g + m + n_own + 1
+    H = np.zeros((D, D))
+    at = n_g + m
+    for rw, oc in zip(bl.rows, bl.own_j):
+        A = np.column_stack([bl.J[rw][:, :n_g], E[rw], bl.J[rw][:, oc], bl.r0[rw]])
+        g = np.concatenate([np.arange(n_g + m), at + np.arange(oc.size), [D - 1]]).astype(int)
+        H[np.ix_(g, g)] += gram(A)[0]
+        at += oc.size
+    cols = np.arange(D - 1)
+    d, _chi, Hi = _solve(H, cols, np.zeros(cols.size), np.zeros(cols.size))
+    return d[n_g:n_g + m], Hi[n_g:n_g + m, n_g:n_g + m]
+
+
+#: Secants of :func:`gauss_newton_start` at most.
+SECANT_ITERATIONS = 4
+#: ... stopped when every field's step lies within this fraction of its secant's end [-].
+SECANT_RTOL = 0.05
+#: A secant's end is at least this fraction of the screen's (its small start) from 0: a
+#: shorter one would difference the simulation at its rounding error.
+SECANT_FLOOR = 1e-3
+
+
+def gauss_newton_start(bl: _Blocks, name: str, estimate: Mapping[str, float],
+                       colour: float) -> tuple[dict[str, float], dict[str, float]]:
+    """The Gauss-Newton step of effect ``name``'s fields on all runs (the reference's
+    globals, initial conditions and clock offsets free beside them), its column a
+    secant from 0 to the step itself, and its standard errors [the fields' units].
+
+    The screen's column is a secant to a tenth of the typical magnitude. For an effect
+    far smaller than that its slope can be far from the derivative near 0 (a Coulomb
+    torque of a twentieth of the secant's end that changes a divergent motion: the
+    secant's step was seen 20 times too small), so the step is repeated with the
+    column a secant to the last step (regula falsi on the linearised base), until the
+    step lands within :data:`SECANT_RTOL` of its secant's end. At that fixed point the
+    effect's signature is exact at the step and only the base is linearised. A field
+    whose sign is fixed (>= 0) and whose step points below 0 stops the iteration (the
+    step is returned as is: no start, :func:`ftbsysid.gap.starts.projection_starts`).
+    A second-order blowing response (its column in the time scale ``1/wn``) keeps the
+    screen's step.
+    """
+    units = dict(bl.efields.get(name, {}))
+    est = {f: float(v) for f, v in estimate.items() if np.isfinite(v)}
+    if not units or set(est) != set(units) or "blowing_wn" in units:
+        return est, {}
+    se: dict[str, float] = {}
+    for it in range(SECANT_ITERATIONS):
+        ends = {}
+        for f, a in est.items():
+            lo, hi = EFFECT_BOUNDS.get(f, (-np.inf, np.inf))
+            floor = SECANT_FLOOR * abs(units[f])
+            if a < 0.0 <= lo:
+                return est, se
+            ends[f] = float(np.clip(np.sign(a or 1.0) * max(abs(a), floor), lo, hi))
+        if se and all(abs(est[f] - ends[f]) <= SECANT_RTOL * abs(ends[f]) for f in ends):
+            break
+        d, Hi = _step_on_all(bl, _secant_columns(bl, name, ends))
+        est = {f: float(u * a) for (f, u), a in zip(ends.items(), d)}
+        se = {f: float(abs(u) * np.sqrt(max(Hi[i, i], 0.0) * max(colour, 1.0))) for i, (f, u) in enumerate(ends.items())}
+    return est, se
 
 
 def _global_sd(ref: RefitResult, n_g: int, colour: float, inflate: float) -> np.ndarray:

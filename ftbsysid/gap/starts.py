@@ -16,8 +16,8 @@ from ftbsysid.gap.problem import GapProblem
 from ftbsysid.model import StaticTables
 from ftbsysid.model.effects import EFFECTS
 
-__all__ = ["EFFECT_BOUNDS", "MIN_BEYOND", "beyond_tables", "effect_start", "effect_starts", "scan_grid",
-           "scan_start", "unfitted_fields"]
+__all__ = ["EFFECT_BOUNDS", "MIN_BEYOND", "START_LABELS", "beyond_tables", "effect_start", "effect_starts",
+           "projection_starts", "scan_grid", "scan_start", "unfitted_fields"]
 
 #: Bounds of the fitted effect fields: wider than the realistic ranges of the registry
 #: (a diagnosis must be able to find a larger effect than expected), physical signs kept.
@@ -29,7 +29,12 @@ EFFECT_BOUNDS: dict[str, tuple[float, float]] = {
     "bend_gamma": (-20.0, 20.0), "sensor_lag": (0.0, 0.03), "accel_scale": (-0.5, 0.5),
 }
 
-
+#: Names of a full refit's starts, in the order they are tried (recorded with the fit
+#: that won: ``RefitResult.start``): the screen's Gauss-Newton step and its mirror
+#: (:func:`projection_starts`), the small and the typical magnitude
+#: (:func:`effect_starts`), the scan's pick (:func:`scan_start`); ``base`` when no
+#: start beat the base (the fit is floored).
+START_LABELS = ("gauss_newton", "gauss_newton_mirror", "small", "typical", "scan", "base")
 
 #: Fraction of the free runs' samples that must lie beyond a table's edge (by more than
 #: 1 deg) for a bend there to be fitted (:func:`unfitted_fields`).
@@ -68,6 +73,55 @@ def effect_starts(name: str) -> tuple[dict[str, float], ...]:
     if name == "blowing_second_order":
         return ({"blowing_wn": 2.0 * typ["blowing_wn"]}, {"blowing_wn": 0.5 * typ["blowing_wn"]})
     return ({k: 0.1 * v for k, v in typ.items()}, {k: float(v) for k, v in typ.items()})
+
+
+def projection_starts(name: str, estimate: Mapping[str, float]) -> tuple[tuple[str, dict[str, float]], ...]:
+    """Starts of a full candidate fit from the screen's Gauss-Newton step
+    (:attr:`ftbsysid.gap.screen.Screen.estimate`): the projection of the reference's
+    residual on the effect's sensitivity, the reference's globals, initial conditions
+    and clock offsets free beside it.
+
+    A base refitted without the effect absorbs the part of the effect's signature its
+    own parameters can mimic; what is left, the residual, is orthogonal to them. The
+    Gauss-Newton step with the effect's column free beside the base's columns projects
+    the residual on the part of the effect's column that the base cannot mimic, so its
+    estimate is the effect's magnitude to first order (noise and the curvature of the
+    effect's response aside), where the small and the typical starts may lie in the
+    basin of 0 for an effect a few noise units large.
+
+    Each field is clipped to its fitted bounds (:data:`EFFECT_BOUNDS`); where the
+    effect's fields may take either sign, the mirror (every signed field negated) is a
+    second start: the linear step can point the wrong way where the base compensated
+    by more than the effect. A start with every magnitude at 0 (a one-sided field whose
+    step points out of its range), or with a field that is not finite, is left out.
+
+    Returns
+    -------
+    tuple of (label, start)
+        ``("gauss_newton", ...)`` and, if the sign is free, ``("gauss_newton_mirror", ...)``.
+    """
+    spec = EFFECTS[name]
+    vals = {f: float(v) for f, v in estimate.items() if f in spec.magnitude_fields}
+    if not vals or not all(np.isfinite(v) for v in vals.values()):
+        return ()
+
+    def clipped(v: Mapping[str, float]) -> dict[str, float]:
+        return {f: float(np.clip(x, *EFFECT_BOUNDS.get(f, (-np.inf, np.inf)))) for f, x in v.items()}
+
+    def off(v: Mapping[str, float]) -> bool:
+        # a second-order blowing response is off at its upper bound of wn, the others at 0
+        return all(x == 0.0 or (f == "blowing_wn" and x >= EFFECT_BOUNDS[f][1]) for f, x in v.items())
+
+    out = []
+    first = clipped(vals)
+    if not off(first):
+        out.append(("gauss_newton", first))
+    signed = [f for f in vals if EFFECT_BOUNDS.get(f, (-np.inf, np.inf))[0] < 0.0]
+    if signed:
+        mirror = clipped({f: (-x if f in signed else x) for f, x in vals.items()})
+        if not off(mirror) and mirror != first:
+            out.append(("gauss_newton_mirror", mirror))
+    return tuple(out)
 
 
 def effect_start(name: str) -> dict[str, float]:

@@ -55,3 +55,30 @@ def test_scan_start_finds_a_large_coulomb_torque(big_coulomb_campaign):
     fit = refit(data, truth.tables(), theta, "coulomb_friction_gamma", start=best, max_nfev=20)
     assert abs(fit.values["coulomb_gamma"] - 0.016) < 0.0015, fit.values
     assert fit.chi2 < 1.5 * fit.n, (fit.chi2, fit.n)
+
+
+def test_projection_starts_clip_to_the_bounds_and_mirror_only_signed_fields():
+    from ftbsysid.gap.starts import projection_starts
+
+    # a one-sided torque: the step as is, no mirror (a negative torque is not physical)
+    assert projection_starts("coulomb_friction_roll", {"coulomb_roll": 4e-4}) == (
+        ("gauss_newton", {"coulomb_roll": 4e-4}),)
+    # ... clipped to its bound; a step out of its range is no start
+    assert projection_starts("coulomb_friction_roll", {"coulomb_roll": 0.2}) == (
+        ("gauss_newton", {"coulomb_roll": EFFECT_BOUNDS["coulomb_roll"][1]}),)
+    assert projection_starts("coulomb_friction_roll", {"coulomb_roll": -4e-4}) == ()
+    assert projection_starts("coulomb_friction_roll", {"coulomb_roll": float("nan")}) == ()
+    assert projection_starts("coulomb_friction_roll", {}) == ()
+    # a signed field: the step and its mirror
+    assert projection_starts("cancellation_gravity", {"dk_G": 0.01}) == (
+        ("gauss_newton", {"dk_G": 0.01}), ("gauss_newton_mirror", {"dk_G": -0.01}))
+    # two signed fields are mirrored together, each clipped on its own
+    (l1, s1), (l2, s2) = projection_starts("blowing_dependent_damping", {"dC_pd_dcmu": 0.01, "dD_gd_dcmu": -3.0})
+    assert (l1, l2) == ("gauss_newton", "gauss_newton_mirror")
+    assert s1 == {"dC_pd_dcmu": 0.01, "dD_gd_dcmu": -2.0} and s2 == {"dC_pd_dcmu": -0.01, "dD_gd_dcmu": 2.0}
+    # a second-order response: its wn within bounds, an infinite wn (the step found no
+    # response) is no start
+    assert projection_starts("blowing_second_order", {"blowing_wn": 1e4}) == ()
+    assert projection_starts("blowing_second_order", {"blowing_wn": float("inf")}) == ()
+    assert projection_starts("blowing_second_order", {"blowing_wn": 80.0}) == (
+        ("gauss_newton", {"blowing_wn": 80.0}),)
