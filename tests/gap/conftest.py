@@ -58,6 +58,21 @@ def big_coulomb_campaign(tmp_path_factory, small_plan):
 
 
 @pytest.fixture(scope="session")
+def small_coulomb_roll_campaign(tmp_path_factory, small_plan):
+    """A Coulomb torque of 5.62e-6 N m in the phi bearing: visibility 1.68 in phi on
+    this plan and seed (``ftbsysid datasets make --effects coulomb_friction_roll
+    --visibility 1.7``), 1/180 of the typical value."""
+    return _make(tmp_path_factory, small_plan, "gap_cr_small", {"coulomb_roll": 5.623413e-6})
+
+
+@pytest.fixture(scope="session")
+def small_coulomb_gamma_campaign(tmp_path_factory, small_plan):
+    """A Coulomb torque of 3.89e-5 N m in the gamma bearing: visibility 1.73 in gamma
+    on this plan and seed (``--visibility 1.7``), 1/130 of the typical value."""
+    return _make(tmp_path_factory, small_plan, "gap_cg_small", {"coulomb_gamma": 3.886825e-5})
+
+
+@pytest.fixture(scope="session")
 def gravity_dead_time_campaign(tmp_path_factory, small_plan):
     return _make(tmp_path_factory, small_plan, "gap_kg_td", {"dk_G": 0.05, "T_d": 0.02})
 

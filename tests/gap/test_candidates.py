@@ -85,3 +85,30 @@ def test_folds_are_stratified_by_blowing(null_campaign):
     # every run is withheld exactly once
     held = [r for _tr, te in splits for r in te]
     assert sorted(held) == sorted(data.run_ids)
+
+
+def test_the_winning_start_is_recorded(null_campaign, monkeypatch):
+    """Each start of a full fit is refitted and the lowest cost wins, named by its start
+    (the refits faked: cost by start value); a fit worse than the floor is the base."""
+    from ftbsysid.gap.refit import RefitResult
+
+    data = gap_data(ftbsysid.load_campaign(null_campaign))
+    cost = {2e-4: 5.0, -2e-4: 3.0, 1e-4: 4.0, 1e-3: 6.0}  # gauss_newton, its mirror, small, typical
+
+    def fake_refit(train, tables, th0, effect, start=None, **kw):
+        v = start["dk_G"]
+        return RefitResult(effect, np.asarray(th0), {"dk_G": v}, {}, cost.get(v, 9.0), 10, 1, np.zeros((1, 1)),
+                           True, 1)
+
+    monkeypatch.setattr(cand, "refit", fake_refit)
+    floor = RefitResult(None, np.zeros(3), {}, {}, 3.5, 10, 0, np.zeros((0, 0)), True, 1)
+    task = cand.Task("cancellation_gravity", -1, data.run_ids, (), np.zeros(3), {}, {}, 5, floor=floor,
+                     starts=({"dk_G": 1e-4}, {"dk_G": 1e-3}),
+                     projected=(("gauss_newton", {"dk_G": 2e-4}), ("gauss_newton_mirror", {"dk_G": -2e-4})))
+    fit = cand.run_task(task, data, None).fit
+    assert (fit.start, fit.values["dk_G"], fit.floored) == ("gauss_newton_mirror", -2e-4, False)
+    cost[-2e-4] = 7.0  # now the small start is best, but above the floor: the base
+    fit = cand.run_task(task, data, None).fit
+    assert (fit.start, fit.floored) == ("base", True)
+    cost[1e-4] = 1.0
+    assert cand.run_task(task, data, None).fit.start == "small"

@@ -91,3 +91,76 @@ def test_screened_out_candidate_is_the_reference():
     assert f.floored and f.chi2 == ref.chi2 and f.nfev == 0
     assert f.values == {"hysteresis_phi": 0.0, "hysteresis_gamma": 0.0}
     assert np.array_equal(f.theta, ref.theta) and f.fixed == {"dk_G": 0.01}
+
+
+def _gauss_newton(folder, name):
+    """The screen of candidate ``name`` from the base refit (the reference), the
+    reference and the gap data."""
+    from ftbsysid.gap.candidates import folds
+    from ftbsysid.gap.diagnose import GapSettings, noise_colour
+    from ftbsysid.gap.screen import screen_candidates
+
+    data, tables, ref = _reference(folder)
+    s = GapSettings()
+    sc = screen_candidates(s, data, tables, ref, {}, [name], folds(data, s.n_folds), noise_colour(data))[name]
+    return sc, data, tables, ref
+
+
+def _within_bound(start, se, truth):
+    """The Gauss-Newton start against the truth, with the bound of
+    :func:`test_gauss_newton_start_finds_a_small_coulomb_torque_gamma`."""
+    from ftbsysid.gap.screen import SECANT_RTOL
+
+    bound = 3.0 * se / truth + 2 * SECANT_RTOL
+    assert abs(start / truth - 1.0) <= min(bound, 0.5), (start, se, truth, bound)
+
+
+def test_gauss_newton_start_finds_a_small_coulomb_torque_gamma(small_coulomb_gamma_campaign):
+    """A Coulomb torque in the gamma bearing 1.7 x the noise (1/130 of the typical
+    value), the base refitted without it: the Gauss-Newton start is the truth to within
+    ``3 se + 2 SECANT_RTOL`` (relative), and to within a factor 1.5 whatever the noise.
+
+    The bound: the base refit absorbs what of the effect's signature its globals and
+    initial conditions can mimic and leaves the residual orthogonal to them; the step
+    with the effect's column free beside theirs projects the residual on the part of
+    the column they cannot mimic, so to first order in the base it is the truth plus
+    the noise's projection, whose standard error is ``se`` (the step's white bound
+    times the root of the noise colour): 3 se covers it. The column is a secant from 0
+    to the step itself, iterated until the step lands within ``SECANT_RTOL`` of the
+    secant's end: at the truth the secant's slope differs from the one through the
+    truth by at most that share, for its end, once more for the step. What is left is
+    the curvature of the base's response over the move the refit made to absorb a
+    1.7-noise effect, second order and neglected."""
+    sc, *_ = _gauss_newton(small_coulomb_gamma_campaign, "coulomb_friction_gamma")
+    assert sc.refitted
+    _within_bound(sc.start["coulomb_gamma"], sc.start_se["coulomb_gamma"], 3.886825e-5)
+    assert sc.to_dict()["start"] == sc.start
+
+
+@pytest.mark.slow
+def test_gauss_newton_start_finds_a_small_coulomb_torque_roll(small_coulomb_roll_campaign):
+    """A Coulomb torque in the phi bearing 1.7 x the noise, 1/180 of the typical value
+    and 1/18 of the screen's secant's end: the screen's one secant puts it at a
+    twentieth; the iterated secant within the bound above, and the full refit's
+    first start (the Gauss-Newton step) lands on it, recorded as the winning start."""
+    from ftbsysid.gap.candidates import Task, run_task
+    from ftbsysid.gap.diagnose import GapSettings
+    from ftbsysid.gap.starts import projection_starts
+
+    truth = 5.623413e-6
+    sc, data, tables, ref = _gauss_newton(small_coulomb_roll_campaign, "coulomb_friction_roll")
+    assert sc.estimate["coulomb_roll"] < 0.2 * truth, sc  # the one secant of the screen's gain
+    _within_bound(sc.start["coulomb_roll"], sc.start_se["coulomb_roll"], truth)
+    s = GapSettings()
+    task = Task("coulomb_friction_roll", -1, data.run_ids, (), ref.theta, {}, ref.ics, s.max_nfev, floor=ref,
+                horizons=tuple(s.horizons), warm_shifts=ref.shifts,
+                projected=projection_starts("coulomb_friction_roll", sc.start))
+    from ftbsysid.gap.refit import refit
+
+    gn = refit(data, tables, ref.theta, "coulomb_friction_roll", ics=ref.ics, start=sc.start, max_nfev=s.max_nfev,
+               shifts=ref.shifts)
+    assert abs(gn.values["coulomb_roll"] / truth - 1.0) < 0.1, gn.values
+    assert gn.chi2 < ref.chi2 - 1000.0, (gn.chi2, ref.chi2)  # 1.7 noise in phi over thousands of samples
+    fit = run_task(task, data, tables).fit
+    # the warm start from a tenth of the typical torque may tie with it on this campaign
+    assert fit.start in ("gauss_newton", "warm") and fit.chi2 <= gn.chi2 + 1e-6 * gn.chi2
