@@ -14,7 +14,10 @@ column is the secant from the reference to the effect at the refits' small start
 typical shapes): a boundary effect (a Coulomb torque, a delay) has no two-sided
 derivative at zero, a second-order blowing response's "off" is wn -> infinity, and a
 divergent motion makes the secant to a typical magnitude much steeper than the
-derivative. The step of every candidate on all runs is then simulated: where the
+derivative. The same holds for an effect far below a tenth of its typical value, so
+each candidate's column is then made again as a secant to its own step on all runs,
+until the step lands at the secant's end (:func:`gauss_newton_start`); the gains are
+those of that column, and the step is the first start of the candidate's refits. The step of every candidate on all runs is then simulated: where the
 reference's own step is not what the linear model predicts (a reference far from the
 data, as when a large effect is missing), the screen is not trusted and every
 candidate is refitted; a candidate whose simulated step gains more than the linear
@@ -92,7 +95,7 @@ class Screen:
     start : dict
         The Gauss-Newton step on all runs with the effect's column a secant to the step
         itself (:func:`gauss_newton_start`): the first start of the full refits
-        [their units]; empty for a candidate not refitted.
+        [their units].
     start_se : dict
         Its standard errors (white bound times the root of the noise colour) [their
         units].
@@ -137,12 +140,18 @@ class _Blocks:
 
 
 def _blocks(data: GapData, tables: StaticTables, ref: RefitResult, fixed: Mapping[str, float],
-            names: Sequence[str]) -> _Blocks:
-    """One Jacobian of ``ref`` (the effects ``fixed`` held) and the candidates' secant
-    columns, as per-run Gram matrices."""
-    prob, x, steps = linearisation(data, tables, ref, fixed)
-    r0 = prob.residual(x)
-    J = prob.jac(x, steps, r0)
+            names: Sequence[str], ends: Mapping[str, Mapping[str, float]] | None = None,
+            lin: _Blocks | None = None) -> _Blocks:
+    """One Jacobian of ``ref`` (the effects ``fixed`` held; that of ``lin`` when given)
+    and the candidates' secant columns, as per-run Gram matrices: secants to ``ends``
+    (candidate -> field -> value) where given, else to the refits' small start. The
+    runs a candidate moves are ``lin``'s when given (the rule at the typical magnitude)."""
+    if lin is None:
+        prob, x, steps = linearisation(data, tables, ref, fixed)
+        r0 = prob.residual(x)
+        J = prob.jac(x, steps, r0)
+    else:
+        prob, x, r0, J = lin.prob, lin.x, lin.r0, lin.J
     nf, n_g = prob.nf, prob.n_g
     no = prob.prob.no if nf else 0
     nfree = prob.prob.y.size if nf else 0
@@ -162,7 +171,7 @@ def _blocks(data: GapData, tables: StaticTables, ref: RefitResult, fixed: Mappin
     cols, ecols, moved, efields = [], {}, {}, {}
     base_vals = dict(prob.evalues0)
     for n in names:
-        on, spec, start = Effects.only(n), EFFECTS[n], effect_start(n)
+        on, spec, start = Effects.only(n), EFFECTS[n], {**effect_start(n), **dict((ends or {}).get(n, {}))}
         idx, units = [], {}
         for f in effect_fields(n):
             if f in unfitted_fields(n, data, tables):
@@ -183,7 +192,7 @@ def _blocks(data: GapData, tables: StaticTables, ref: RefitResult, fixed: Mappin
         mv = np.zeros(len(rows), bool)
         for i in idx:
             mv |= np.array([10.0 * np.max(np.abs(cols[i][rw]), initial=0.0) > AFFECT for rw in rows])
-        moved[n] = mv
+        moved[n] = mv if lin is None else lin.moved[n]
     E = np.column_stack(cols) if cols else np.zeros((r0.size, 0))
     n_e = E.shape[1]
     D = n_g + n_e + (prob.n_x - n_g) + 1
@@ -321,6 +330,14 @@ def screen_candidates(settings: Any, data: GapData, tables: StaticTables, ref: R
     sd_g = _global_sd(ref, bl.n_g, colour, settings.fold_anchor)
     anchor_g = np.where(sd_g > 0, 1.0 / np.where(sd_g > 0, sd_g, 1.0) ** 2, 0.0)
     raw = {n: _gains(bl, n, splits, anchor_g, colour, settings.fold_anchor) for n in names}
+    # every candidate's column again as a secant to its own Gauss-Newton step: a secant
+    # to the small start can be far steeper than the derivative near a small effect, and
+    # its step and gain far too small (gauss_newton_start)
+    gn = {n: gauss_newton_start(bl, n, raw[n][2], colour) for n in names}
+    ends = {n: g[2] for n, g in gn.items() if g[2] and g[2] != bl.efields[n]}
+    if ends:
+        bl2 = _blocks(data, tables, ref, fixed, list(ends), ends=ends, lin=bl)
+        raw.update({n: _gains(bl2, n, splits, anchor_g, colour, settings.fold_anchor) for n in ends})
     bar = settings.min_gain * colour
     order = sorted(names, key=lambda n: -raw[n][0])
     kept = keep([raw[n][0] for n in order], bar)
@@ -335,11 +352,9 @@ def screen_candidates(settings: Any, data: GapData, tables: StaticTables, ref: R
     out = {}
     for i, (n, k) in enumerate(zip(order, kept)):
         checked = c0 - _step_chi2(bl, raw[n][3], raw[n][2]) if raw[n][2] else 0.0
-        refit_it = bool(k or not trusted or checked >= KEEP_BAR * bar)
-        # the start only where a refit uses it (each secant costs a simulation of the runs)
-        st, se = gauss_newton_start(bl, n, raw[n][2], colour) if (refit_it or not settings.screen) else ({}, {})
-        out[n] = Screen(n, raw[n][0], raw[n][1], raw[n][2], checked, rank=i + 1, refitted=refit_it, start=st,
-                        start_se=se)
+        out[n] = Screen(n, raw[n][0], raw[n][1], raw[n][2], checked, rank=i + 1,
+                        refitted=bool(k or not trusted or checked >= KEEP_BAR * bar), start=gn[n][0],
+                        start_se=gn[n][1])
     return out
 
 
@@ -390,10 +405,11 @@ SECANT_FLOOR = 1e-3
 
 
 def gauss_newton_start(bl: _Blocks, name: str, estimate: Mapping[str, float],
-                       colour: float) -> tuple[dict[str, float], dict[str, float]]:
+                       colour: float) -> tuple[dict[str, float], dict[str, float], dict[str, float]]:
     """The Gauss-Newton step of effect ``name``'s fields on all runs (the reference's
     globals, initial conditions and clock offsets free beside them), its column a
-    secant from 0 to the step itself, and its standard errors [the fields' units].
+    secant from 0 to the step itself, its standard errors, and the last secant's ends
+    (empty where the screen's column was kept) [the fields' units].
 
     The screen's column is a secant to a tenth of the typical magnitude. For an effect
     far smaller than that its slope can be far from the derivative near 0 (a Coulomb
@@ -410,22 +426,24 @@ def gauss_newton_start(bl: _Blocks, name: str, estimate: Mapping[str, float],
     units = dict(bl.efields.get(name, {}))
     est = {f: float(v) for f, v in estimate.items() if np.isfinite(v)}
     if not units or set(est) != set(units) or "blowing_wn" in units:
-        return est, {}
+        return est, {}, {}
     se: dict[str, float] = {}
-    for it in range(SECANT_ITERATIONS):
+    used: dict[str, float] = {}
+    for _it in range(SECANT_ITERATIONS):
         ends = {}
         for f, a in est.items():
             lo, hi = EFFECT_BOUNDS.get(f, (-np.inf, np.inf))
             floor = SECANT_FLOOR * abs(units[f])
             if a < 0.0 <= lo:
-                return est, se
+                return est, se, used
             ends[f] = float(np.clip(np.sign(a or 1.0) * max(abs(a), floor), lo, hi))
         if se and all(abs(est[f] - ends[f]) <= SECANT_RTOL * abs(ends[f]) for f in ends):
             break
         d, Hi = _step_on_all(bl, _secant_columns(bl, name, ends))
+        used = ends
         est = {f: float(u * a) for (f, u), a in zip(ends.items(), d)}
         se = {f: float(abs(u) * np.sqrt(max(Hi[i, i], 0.0) * max(colour, 1.0))) for i, (f, u) in enumerate(ends.items())}
-    return est, se
+    return est, se, used
 
 
 def _global_sd(ref: RefitResult, n_g: int, colour: float, inflate: float) -> np.ndarray:
