@@ -140,17 +140,18 @@ def test_gauss_newton_start_finds_a_small_coulomb_torque_gamma(small_coulomb_gam
 @pytest.mark.slow
 def test_gauss_newton_start_finds_a_small_coulomb_torque_roll(small_coulomb_roll_campaign):
     """A Coulomb torque in the phi bearing 1.7 x the noise, 1/180 of the typical value
-    and 1/18 of the screen's secant's end: the screen's one secant puts it at a
-    twentieth; the iterated secant within the bound above, and the full refit's
-    first start (the Gauss-Newton step) lands on it, recorded as the winning start."""
+    and 1/18 of the screen's first secant's end (which alone put it at 2.9e-7 N m, a
+    twentieth): the iterated secant within the bound above, the screen's step the same,
+    and a refit from it lands on the truth; the full fit with it among its starts is
+    as good and names the start that won."""
     from ftbsysid.gap.candidates import Task, run_task
     from ftbsysid.gap.diagnose import GapSettings
     from ftbsysid.gap.starts import projection_starts
 
     truth = 5.623413e-6
     sc, data, tables, ref = _gauss_newton(small_coulomb_roll_campaign, "coulomb_friction_roll")
-    assert sc.estimate["coulomb_roll"] < 0.2 * truth, sc  # the one secant of the screen's gain
     _within_bound(sc.start["coulomb_roll"], sc.start_se["coulomb_roll"], truth)
+    assert sc.estimate["coulomb_roll"] == pytest.approx(sc.start["coulomb_roll"], rel=1e-6)  # the gain's column
     s = GapSettings()
     task = Task("coulomb_friction_roll", -1, data.run_ids, (), ref.theta, {}, ref.ics, s.max_nfev, floor=ref,
                 horizons=tuple(s.horizons), warm_shifts=ref.shifts,
