@@ -32,9 +32,10 @@ EFFECT_BOUNDS: dict[str, tuple[float, float]] = {
 #: Names of a full refit's starts, in the order they are tried (recorded with the fit
 #: that won: ``RefitResult.start``): the screen's Gauss-Newton step and its mirror
 #: (:func:`projection_starts`), the small and the typical magnitude
-#: (:func:`effect_starts`), the scan's pick (:func:`scan_start`); ``base`` when no
-#: start beat the base (the fit is floored).
-START_LABELS = ("gauss_newton", "gauss_newton_mirror", "small", "typical", "scan", "base")
+#: (:func:`effect_starts`), the scan's pick (:func:`scan_start`); ``warm`` for a refit
+#: from its warm values alone (the folds'); ``base`` when no start beat the base (the
+#: fit is floored).
+START_LABELS = ("gauss_newton", "gauss_newton_mirror", "small", "typical", "scan", "warm", "base")
 
 #: Fraction of the free runs' samples that must lie beyond a table's edge (by more than
 #: 1 deg) for a bend there to be fitted (:func:`unfitted_fields`).
