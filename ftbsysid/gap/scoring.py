@@ -39,11 +39,13 @@ def affected_runs(data: GapData, tables: StaticTables, fit: Any, name: str,
 def excess_shrink(ss_b: float, ss_a: float, n: int) -> float | None:
     """Share of the excess mean square above the noise floor (``ms - 1``, residuals in
     noise units) that ``after`` removes: ``(ss_b - ss_a) / (ss_b - n)``, at most 1 (below
-    the floor is all the data can show); None where the reference has no excess.
+    the floor is all the data can show); None where the reference has no excess, an
+    excess within the sums' rounding (1e-9 of the floor) included, since a share of it
+    would be a ratio of rounding errors.
 
     It is the rms before and after, rms_b^2 - rms_a^2 over rms_b^2 - 1, so that the
     figure a user reads is the one the held-out rms figures give."""
-    if n == 0 or ss_b <= n:
+    if n == 0 or ss_b - n <= 1e-9 * n:
         return None
     return float(min((ss_b - ss_a) / (ss_b - n), 1.0))
 
