@@ -33,7 +33,7 @@ Scores (all in units of the noise floor, so the cost is a chi-square):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -104,6 +104,23 @@ class Task:
     given_theta: np.ndarray | None = None  # the base model as given (not refitted): where the scanned start begins
     fixed: Mapping[str, float] = field(default_factory=dict)  # other effects' fields held (second round)
     anchor: Mapping[str, tuple[float, float]] = field(default_factory=dict)  # prior of the fold refit (refit's anchor)
+    only: int | None = None  # one start of a full fit (its index, the scan's last): a part of split_starts
+
+
+def _starts(task: Task) -> list[tuple[np.ndarray, Mapping[str, float]]]:
+    """The (theta, effect values) starts of ``task`` before the scan's."""
+    return [(task.warm_theta, st) for st in (task.starts or (task.warm_values,))]
+
+
+def split_starts(task: Task) -> list[Task]:
+    """``task`` as one task per start (the scan's last), to run side by side: the starts
+    of a full fit are independent refits, and :func:`merge_starts` keeps the lowest as
+    :func:`run_task` does in turn. A task with one start, or one that evaluates
+    withheld runs, stays whole."""
+    n = len(_starts(task)) + int(task.scan and task.effect is not None)
+    if n < 2 or task.test or task.only is not None:
+        return [task]
+    return [replace(task, only=i) for i in range(n)]
 
 
 @dataclass(frozen=True)
@@ -114,11 +131,12 @@ class TaskResult:
 
 
 def run_task(task: Task, data: GapData, tables: StaticTables) -> TaskResult:
-    """Do one task (pure function of its arguments: safe to ship to a worker)."""
+    """Do one task (pure function of its arguments: safe to ship to a worker); with
+    ``task.only`` set, that start's refit alone (its ``fit`` None when the scan finds
+    nothing to start from)."""
     train = data.subset(task.train)
-    fit = None
-    starts = [(task.warm_theta, st) for st in (task.starts or (task.warm_values,))]
-    if task.scan and task.effect is not None:
+    starts = _starts(task)
+    if task.scan and task.effect is not None and task.only in (None, len(starts)):
         # one more start, in the basin a coarse scan over the realistic range picks (the
         # model held): a large effect moves the motion so much that a local refit from a
         # small or a typical start can end in a wrong basin. It begins at the base model
@@ -131,17 +149,34 @@ def run_task(task: Task, data: GapData, tables: StaticTables) -> TaskResult:
         best, _c = scan_start(train, tables, given, task.effect, task.warm_ics, task.warm_shifts, fixed=task.fixed)
         if any(v != 0.0 for v in best.values()):
             starts.append((given, best))
-    for i, (th0, start) in enumerate(starts):
-        # the first start is a plain warm start (a small effect on top of a fitted base);
-        # the others go through the horizons (an effect that changes the motion a lot:
-        # fit the first part of each run first). Horizons on the first start would move a
-        # base fitted on whole runs off its optimum for nothing.
-        hz = task.horizons if (i > 0 or not task.starts) else (1.0,)
-        f = refit(train, tables, th0, task.effect, ics=task.warm_ics, start=start or None,
-                  max_nfev=task.max_nfev, horizons=hz, shifts=task.warm_shifts, fixed=task.fixed,
-                  anchor=task.anchor or None)
-        if fit is None or f.chi2 < fit.chi2:
+    fits = [_start_fit(task, train, tables, i, th0, start) for i, (th0, start) in enumerate(starts)
+            if task.only is None or i == task.only]
+    if task.only is not None:
+        return TaskResult(task, fits[0] if fits else None)  # type: ignore[arg-type]
+    return _finish(task, data, tables, fits)
+
+
+def _start_fit(task: Task, train: GapData, tables: StaticTables, i: int, th0: np.ndarray,
+               start: Mapping[str, float]) -> RefitResult:
+    """The refit of ``task``'s start number ``i`` (from ``th0`` and the effect's ``start``)."""
+    # the first start is a plain warm start (a small effect on top of a fitted base);
+    # the others go through the horizons (an effect that changes the motion a lot:
+    # fit the first part of each run first). Horizons on the first start would move a
+    # base fitted on whole runs off its optimum for nothing.
+    hz = task.horizons if (i > 0 or not task.starts) else (1.0,)
+    return refit(train, tables, th0, task.effect, ics=task.warm_ics, start=start or None,
+                 max_nfev=task.max_nfev, horizons=hz, shifts=task.warm_shifts, fixed=task.fixed,
+                 anchor=task.anchor or None)
+
+
+def _finish(task: Task, data: GapData, tables: StaticTables, fits: Sequence[RefitResult | None]) -> TaskResult:
+    """The result of ``task`` from its starts' refits, in order: the lowest cost (the
+    first of equal ones), floored at the base, then its withheld runs evaluated."""
+    fit = None
+    for f in fits:
+        if f is not None and (fit is None or f.chi2 < fit.chi2):
             fit = f
+    assert fit is not None
     if task.effect is not None and task.floor is not None and fit.chi2 > task.floor.chi2:
         # the augmented model contains the base (magnitudes 0): its optimum cannot be
         # worse; the refit ended in a worse basin, so the best it can do is the base
@@ -160,6 +195,12 @@ def run_task(task: Task, data: GapData, tables: StaticTables) -> TaskResult:
                    max_nfev=10, ics=task.warm_ics, shifts=task.warm_shifts, fixed=task.fixed)
         held = residuals_by_run(test, tables, ev)
     return TaskResult(task, fit, held)
+
+
+def merge_starts(task: Task, parts: Sequence[TaskResult], data: GapData, tables: StaticTables) -> TaskResult:
+    """The result of ``task`` from the results of its :func:`split_starts` parts (in
+    their order): what :func:`run_task` of the whole task returns."""
+    return _finish(task, data, tables, [p.fit for p in parts])
 
 
 class _Runner:
@@ -207,7 +248,16 @@ def run_tasks(tasks: Sequence[Task], data: GapData, tables: StaticTables, execut
     """Do ``tasks`` in order, on ``executor`` (an :class:`ftbsysid.parallel.Executor` or
     any object whose ``map(fn, items)`` returns the results in order; None: serially)."""
     runner = _Runner(data, tables)
-    return list(executor.map(runner, tasks) if executor is not None else map(runner, tasks))
+    # the starts of a full fit side by side: on several workers a round's wall time is
+    # its longest start, not its longest candidate (the same refits, merged in order)
+    parts = [split_starts(t) for t in tasks]
+    flat = [p for ps in parts for p in ps]
+    done = list(executor.map(runner, flat) if executor is not None else map(runner, flat))
+    out, at = [], 0
+    for t, ps in zip(tasks, parts):
+        out.append(done[at] if ps[0] is t else merge_starts(t, done[at:at + len(ps)], data, tables))
+        at += len(ps)
+    return out
 
 
 # ---------------------------------------------------------------------------------------

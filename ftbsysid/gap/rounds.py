@@ -82,7 +82,14 @@ def run_round(settings: Any, data: GapData, tables: StaticTables, theta: np.ndar
                        floor=base_fit, starts=effect_starts(n), horizons=tuple(s.horizons),
                        warm_shifts=base_fit.shifts, scan=True, given_theta=theta, fixed=fixed)
                   for n in refitted]
-    full = {r.task.effect: r.fit for r in run_tasks(full_tasks, data, tables, executor)}
+    # the reference's own folds need only the reference: they run beside the full fits
+    base_cv = [] if base_held is not None else _reference_folds(s, base_fit, splits, colour)
+    done = run_tasks(full_tasks + base_cv, data, tables, executor)
+    full = {r.task.effect: r.fit for r in done[:len(full_tasks)]}
+    if base_cv:
+        base_held = {}
+        for r in done[len(full_tasks):]:
+            base_held.update(r.heldout)
     full.update({n: screened_out(base_fit, n, fixed) for n in names if n not in full})
     held = _heldout(s, data, tables, base_fit, base_held, names, full, splits, colour, fixed, executor)
     base_ho = held.get(None, {})
@@ -125,9 +132,7 @@ def _heldout(s: Any, data: GapData, tables: StaticTables, base_fit: RefitResult,
                      warm_shifts=full[n].shifts, fixed=fixed, anchor=full[n].anchor(s.fold_anchor, colour))
                 for n in cv for k, (tr, te) in enumerate(splits)]
     if base_held is None:
-        cv_tasks = [Task(None, k, tr, te, base_fit.theta, {}, base_fit.ics, s.fold_nfev,
-                         warm_shifts=base_fit.shifts, anchor=base_fit.anchor(s.fold_anchor, colour))
-                    for k, (tr, te) in enumerate(splits)] + cv_tasks
+        cv_tasks = _reference_folds(s, base_fit, splits, colour) + cv_tasks
     held: dict[str | None, dict[str, np.ndarray]] = {}
     for r in run_tasks(cv_tasks, data, tables, executor):
         held.setdefault(r.task.effect, {}).update(r.heldout)
@@ -137,6 +142,12 @@ def _heldout(s: Any, data: GapData, tables: StaticTables, base_fit: RefitResult,
         if full[n].floored:
             held[n] = dict(held.get(None, {}))
     return held
+
+
+def _reference_folds(s: Any, base_fit: RefitResult, splits: Splits, colour: float) -> list[Task]:
+    """The fold refits of the reference ``base_fit`` (its held-out residuals)."""
+    return [Task(None, k, tr, te, base_fit.theta, {}, base_fit.ics, s.fold_nfev, warm_shifts=base_fit.shifts,
+                 anchor=base_fit.anchor(s.fold_anchor, colour)) for k, (tr, te) in enumerate(splits)]
 
 
 def score_candidate(s: Any, data: GapData, name: str, f: RefitResult, base_fit: RefitResult,

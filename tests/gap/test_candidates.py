@@ -85,3 +85,40 @@ def test_folds_are_stratified_by_blowing(null_campaign):
     # every run is withheld exactly once
     held = [r for _tr, te in splits for r in te]
     assert sorted(held) == sorted(data.run_ids)
+
+
+class _Backwards:
+    """An executor that runs the tasks last first and returns the results in order."""
+
+    def map(self, fn, items):
+        items = list(items)
+        return [fn(t) for t in items[::-1]][::-1]
+
+
+def test_full_fit_split_by_start_is_the_whole_task(null_data):
+    """run_tasks runs a full fit's starts (warm, typical, scan) as separate tasks, side by
+    side on workers, and keeps the lowest in their order: the fit of the whole task in
+    turn, to the last digit, whatever order the parts ran in."""
+    from ftbsysid.gap.starts import effect_start, effect_starts
+    from ftbsysid.model.params import pack_params
+
+    data, truth = null_data
+    tables = truth.tables()
+    theta = pack_params(truth.spec.model)
+    base = cand.run_tasks([cand.Task(None, -1, data.run_ids, (), theta, {}, {}, 3)], data, tables)[0].fit
+    name = "coulomb_friction_gamma"
+    task = cand.Task(name, -1, data.run_ids, (), base.theta, effect_start(name), base.ics, 2, floor=base,
+                     starts=effect_starts(name), horizons=(0.4, 1.0), warm_shifts=base.shifts, scan=True,
+                     given_theta=theta)
+    parts = cand.split_starts(task)
+    assert [p.only for p in parts] == [0, 1, 2]
+    assert cand.split_starts(dataclasses.replace(task, test=data.run_ids[:1])) == [dataclasses.replace(
+        task, test=data.run_ids[:1])]
+    whole = cand.run_task(task, data, tables).fit
+    done = [cand.run_task(p, data, tables).fit for p in parts]
+    chis = [f.chi2 for f in done if f is not None]
+    assert len(set(chis)) > 1  # the starts end apart: which one is kept matters
+    split = cand.run_tasks([task], data, tables, _Backwards())[0].fit
+    assert split.chi2 == whole.chi2 == min(chis + [base.chi2])  # the lowest, floored at the base
+    assert np.array_equal(split.theta, whole.theta) and split.values == whole.values
+    assert split.ics.keys() == whole.ics.keys() and all(np.array_equal(split.ics[k], whole.ics[k]) for k in whole.ics)
