@@ -21,7 +21,7 @@ from ftbsysid.gap.data import FREE_COLUMNS, GapData
 from ftbsysid.model import StaticTables
 from ftbsysid.model.effects import EFFECTS, Effects, apply_sensor_effects
 from ftbsysid.model.params import PACKED_NAMES
-from ftbsysid.model.simulate import sensitivities_supported, simulate_locked
+from ftbsysid.model.simulate import LockedInputs, locked_inputs, sensitivities_supported, simulate_locked_inputs
 
 __all__ = ["FAST_JAC", "GapProblem", "effect_fields"]
 
@@ -86,6 +86,7 @@ class GapProblem:
         self.a_mu = np.array([float(v[0]) for v in a.values()])
         self.a_sig = np.array([float(v[1]) for v in a.values()])
         self._step_inert: set[str] = set()  # effect fields whose step column is exactly 0 (jac)
+        self._locked: list[LockedInputs] | None = None  # the step runs' inputs (step_predictions)
 
     # -- x <-> pieces ----------------------------------------------------------------
     def split(self, x: np.ndarray) -> tuple[np.ndarray, Effects, np.ndarray]:
@@ -131,9 +132,13 @@ class GapProblem:
     def step_predictions(self, th: np.ndarray, eff: Effects) -> list[np.ndarray]:
         """Per step run, the model's (N, 2) moment increments after the best gain and
         offset per channel over the compared window."""
+        if self._locked is None:
+            # a step run's prescribed attitude, rates and initial lags do not depend on
+            # the parameters: prepared once for the refit's every residual
+            self._locked = [locked_inputs(self.tables, s.t, s.phi, s.gamma, s.cmu) for s in self.data.step]
         out = []
-        for s in self.data.step:
-            tr = simulate_locked(th, self.tables, s.t, s.phi, s.gamma, s.cmu, effects=eff)
+        for s, inputs in zip(self.data.step, self._locked):
+            tr = simulate_locked_inputs(th, self.tables, inputs, effects=eff)
             m = np.column_stack([tr.M_phi_A, tr.M_gamma_A])
             m = m - m[: max(1, int(np.searchsorted(s.t, s.t_step)) - 2)].mean(axis=0)
             pred = np.empty_like(m)

@@ -338,6 +338,25 @@ def simulate_locked(
     Trajectory
         ``stop_index`` is always -1.
     """
+    return simulate_locked_inputs(params, tables, locked_inputs(tables, t, phi, gamma, cmu, x0), effects)
+
+
+@dataclass(frozen=True)
+class LockedInputs:
+    """What :func:`simulate_locked` derives from its arguments before it integrates: the
+    grid [s], the blowing [-], the prescribed attitude with its rates and accelerations
+    (N, 6) [rad, rad/s, rad/s^2] and the kernel's initial state (10,). Made once by
+    :func:`locked_inputs` for many parameter sets on the same run (a refit's Jacobian)."""
+
+    t: np.ndarray
+    cmu: np.ndarray
+    prescribed: np.ndarray
+    x0: np.ndarray
+
+
+def locked_inputs(tables: StaticTables, t: Any, phi: Any, gamma: Any, cmu: Any, x0: Any = None) -> LockedInputs:
+    """The :class:`LockedInputs` of :func:`simulate_locked` (the same arguments, checked
+    the same way; ``tables`` set the default initial state's lags)."""
     t = _grid(t)
     n = t.size
     p = _input(phi, n)
@@ -352,11 +371,19 @@ def simulate_locked(
         [p, g, pd_, gd_, np.gradient(pd_, h), np.gradient(gd_, h)]))
     if x0 is None:
         x0 = initial_state(ModelParams(), tables, p[0], g[0], 0.0, 0.0, c[0])
+    return LockedInputs(t, c, pres, _x10(x0))
+
+
+def simulate_locked_inputs(params: ModelParams | np.ndarray, tables: StaticTables, inputs: LockedInputs,
+                           effects: Effects | None = None) -> Trajectory:
+    """:func:`simulate_locked` on inputs prepared by :func:`locked_inputs` (the same
+    numbers, without preparing them again)."""
     pk = tables.packed()
-    out = np.empty((n, kernel.N_OUT))
+    out = np.empty((inputs.t.size, kernel.N_OUT))
     kernel.simulate_into(_theta(params), pk.phi, pk.gamma, pk.cmu, pk.coef, pk.k0,
-                          _eff(effects), t, c, _x10(x0), kernel.MODE_PRESCRIBED, pres, out)
-    return Trajectory.from_out(t, c, out, -1)
+                          _eff(effects), inputs.t, inputs.cmu, inputs.x0, kernel.MODE_PRESCRIBED,
+                          inputs.prescribed, out)
+    return Trajectory.from_out(inputs.t, inputs.cmu, out, -1)
 
 
 def concat_runs(runs: Sequence[tuple[Any, Any, Any]]) -> tuple[np.ndarray, ...]:

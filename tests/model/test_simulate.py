@@ -222,6 +222,30 @@ def test_locked_step_response() -> None:
     assert np.all(tr.phi == 0.1) and np.all(tr.phi_d == 0.0) and tr.stop_index == -1
 
 
+def test_locked_inputs_reused_for_many_parameter_sets() -> None:
+    """Inputs prepared once (locked_inputs) and integrated for several parameter sets and
+    effects give each set's own simulate_locked to the last digit: the integration
+    leaves the prepared attitude, rates and initial state as they were."""
+    from ftbsysid.model import Effects
+    from ftbsysid.model.simulate import locked_inputs, simulate_locked_inputs
+
+    tb = _linear_tables()
+    phi = 0.2 * np.sin(2 * np.pi * 2.0 * T)
+    cmu = np.where(T > 0.5, 0.02, 0.0)
+    inputs = locked_inputs(tb, T, phi, -0.05, cmu)
+    kept = [a.copy() for a in (inputs.t, inputs.cmu, inputs.prescribed, inputs.x0)]
+    runs = [(PAPER_TABLE1, None), (PAPER_TABLE1.replace(tau_l=0.08, C_pd=-0.002), None),
+            (PAPER_TABLE1, Effects(T_d=0.01))]
+    outs = []
+    for params, eff in runs:
+        tr = simulate_locked_inputs(params, tb, inputs, effects=eff)
+        ref = simulate_locked(params, tb, T, phi, -0.05, cmu, effects=eff)
+        assert np.array_equal(tr.M_phi_A, ref.M_phi_A) and np.array_equal(tr.M_gamma_A, ref.M_gamma_A)
+        outs.append(tr.M_phi_A)
+    assert not np.array_equal(outs[0], outs[1]) and not np.array_equal(outs[0], outs[2])
+    assert all(np.array_equal(a, b) for a, b in zip(kept, (inputs.t, inputs.cmu, inputs.prescribed, inputs.x0)))
+
+
 def test_locked_prescribed_motion() -> None:
     """Prescribed phi = A sin(w t): rates from finite differences enter the damping and
     apparent-mass terms; lambda1 is the lag of M^AS(phi(t)): for this linear table
