@@ -49,8 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--effects", default=None, help="effects of the bench, comma separated (default: all; none: the null case)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--timeout", type=float, default=7200.0, help="per command [s]")
-    p.add_argument("--workers", type=int, default=None,
-                   help="gap --workers of this tree (default: the command's own, the machine's cores; the baseline has none)")
+    p.add_argument("--workers", type=int, default=1, help="gap --workers of this tree (the baseline has none)")
     p.add_argument("--no-screen", action="store_true", help="gap --no-screen on this tree")
     add_base_options(p)
     args = p.parse_args(argv)
@@ -66,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
             for t in tasks:
                 out = Path(tmp) / f"{Path(t.folder).name}.{label}.json"
                 extra = ([] if label == "base" else
-                         (["--workers", str(args.workers)] if args.workers is not None else [])
+                         (["--workers", str(args.workers)] if args.workers > 1 else [])
                          + (["--no-screen"] if args.no_screen else []))
                 r = cli(tree, ["gap", t.folder, "--quiet", "--json", str(out)] + extra, args.timeout)
                 times.setdefault(label, []).append(r)

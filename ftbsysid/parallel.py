@@ -38,7 +38,7 @@ from typing import Any, Callable, Iterable
 
 from ftbsysid.progress import Progress
 
-__all__ = ["DaskMissing", "Executor", "dask_available", "default_workers", "parallel_map"]
+__all__ = ["DaskMissing", "Executor", "dask_available", "parallel_map"]
 
 #: Thread pools limited to one thread in each local worker process, as Dask's nanny does:
 #: the workers already use every core.
@@ -56,15 +56,6 @@ def dask_available() -> bool:
     except ImportError:
         return False
     return True
-
-
-def default_workers() -> int:
-    """The cores this process may run on (at least 1): the local workers a command uses
-    when its user does not say."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):  # no affinity masks on this OS
-        return max(1, os.cpu_count() or 1)
 
 
 class Executor:

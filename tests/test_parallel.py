@@ -22,7 +22,7 @@ import ftbsysid
 from ftbsysid.datasets import CampaignSpec, load_truth, make_campaign
 from ftbsysid.datasets.presets import FREE_ONLY_PLAN, OFF_PAPER_MODEL
 from ftbsysid.fits.free import FreeFit
-from ftbsysid.parallel import DaskMissing, Executor, default_workers, parallel_map
+from ftbsysid.parallel import DaskMissing, Executor, parallel_map
 
 
 def _square_after(x: float, delay: float) -> tuple[float, int]:
@@ -70,15 +70,6 @@ def test_serial_is_builtin_map():
     with pytest.raises(ValueError):
         Executor(workers=-1)
     assert ex.backend == "serial" and Executor(workers=1).backend == "serial"
-
-
-def test_default_workers_are_the_cores_this_process_may_use(monkeypatch):
-    assert default_workers() == len(os.sched_getaffinity(0))
-    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1, 2}, raising=False)
-    assert default_workers() == 3
-    monkeypatch.delattr(os, "sched_getaffinity")
-    monkeypatch.setattr(os, "cpu_count", lambda: None)
-    assert default_workers() == 1
 
 
 def test_local_workers_use_dask_when_installed():

@@ -25,8 +25,7 @@ def gap(
     augmented: Optional[Path] = typer.Option(None, "--augmented", help="Write the winner's model as a fit document."),
     screen: bool = typer.Option(True, "--screen/--no-screen", help="Refit only the candidates whose held-out gain, "
                                 "predicted by a linearised step from the base fit, could matter (--no-screen: all)."),
-    workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes for the candidates' "
-                                          "refits (default: the machine's cores; 1: in this process)."),
+    workers: int = typer.Option(1, "--workers", help="Local worker processes for the candidates' refits."),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
     """Sim-to-real gap: where the fitted model misses the data, which unmodelled effect explains it."""
@@ -34,10 +33,9 @@ def gap(
     def go() -> int:
         from ftbsysid.gap import GapDiagnosis, GapSettings
         from ftbsysid.gap.data import GapDataError
-        from ftbsysid.parallel import Executor, default_workers
+        from ftbsysid.parallel import Executor
 
-        n_workers = default_workers() if workers is None else workers
-        check_counts(("--folds", folds, 2), ("--workers", n_workers, 1))
+        check_counts(("--folds", folds, 2), ("--workers", workers, 1))
         _guard([json_out, report_out, augmented], [campaign or Path.cwd()], [fit])
         base = read_fit_document(fit, "fit document (--fit)") if fit is not None else None
         camp = _campaign(campaign)
@@ -46,8 +44,8 @@ def gap(
             settings = GapSettings(candidates=names, n_folds=folds, screen=screen)
         except ValueError as e:
             raise BadGapInput(f"--candidates: {e}") from None
-        with Executor(n_workers, None, progress=False, label="gap") as ex, _progress(quiet, "gap diagnosis") as tick:
-            if not _connected(ex, n_workers, None):
+        with Executor(workers, None, progress=False, label="gap") as ex, _progress(quiet, "gap diagnosis") as tick:
+            if not _connected(ex, workers, None):
                 return EXIT_BAD_INPUT
             try:
                 res = GapDiagnosis(settings).fit(camp, base=base, holdout=holdout or None, executor=ex,
