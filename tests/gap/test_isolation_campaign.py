@@ -15,7 +15,9 @@ def test_a_wrong_table_in_the_one_blown_run_is_not_named_as_a_blowing_dependent_
     blown free run sees the error (the step runs' gain is projected out). The
     blowing-dependent damping acts in that run alone, and a damping offset of it absorbs
     part of the table's error; the run's own damping gives the same, so it is set aside
-    with the run named, and not claimed."""
+    with the run named, and not claimed. The bar on the gap closed is lowered to 0.2
+    (the candidate closes about 0.4 of the blown run's excess) so that the one-run check
+    alone stands between the candidate and the verdict."""
     import copy
 
     import ftbsysid
@@ -34,7 +36,8 @@ def test_a_wrong_table_in_the_one_blown_run_is_not_named_as_a_blowing_dependent_
     i0 = int(np.flatnonzero(t.cmu == 0.0)[0])
     wrong = StaticTables(t.phi, t.gamma, t.cmu, t.M_phi + 0.5 * (t.M_phi - t.M_phi[:, :, i0:i0 + 1]),
                          t.M_gamma + 0.5 * (t.M_gamma - t.M_gamma[:, :, i0:i0 + 1]))
-    res = GapDiagnosis(GapSettings(candidates=("blowing_dependent_damping",), second_round=False)).fit(
+    res = GapDiagnosis(GapSettings(candidates=("blowing_dependent_damping",), second_round=False,
+                                   min_closed=0.2)).fit(
         ftbsysid.load_campaign(out), base=truth.spec.model, tables=wrong)
     c = res.candidates[0]
     assert res.verdict["effect"] != "blowing_dependent_damping"
