@@ -17,11 +17,12 @@ divergent motion makes the secant to a typical magnitude much steeper than the
 derivative. The same holds for an effect far below a tenth of its typical value, so
 each candidate's column is then made again as a secant to its own step on all runs,
 until the step lands at the secant's end (:func:`gauss_newton_start`); the gains are
-those of that column, and the step is the first start of the candidate's refits. The step of every candidate on all runs is then simulated: where the
-reference's own step is not what the linear model predicts (a reference far from the
-data, as when a large effect is missing), the screen is not trusted and every
-candidate is refitted; a candidate whose simulated step gains more than the linear
-prediction said is refitted too.
+those of that column, and the step is the first start of the candidate's refits.
+The step of every candidate on all runs is then simulated: where the reference's own
+step is not what the linear model predicts (a reference far from the data, as when a
+large effect is missing), the screen is not trusted and every candidate is refitted; a
+candidate whose simulated step gains more than the linear prediction said is refitted
+too.
 
 A candidate is refitted (:func:`keep`) when its screened gain is above
 :data:`KEEP_BAR` of the significance bar of the held-out gain (``min_gain``
