@@ -24,7 +24,7 @@ from ftbsysid.fits.free import OutputErrorProblem, REGION_FRACTION, REGION_MAX_M
 from ftbsysid.model import kernel
 from ftbsysid.model.effects import NO_EFFECTS_ARRAY
 from ftbsysid.model.params import PACKED_NAMES
-from ftbsysid.uncertainty.colored import ar_autocovariance, toeplitz_sandwich
+from ftbsysid.uncertainty.colored import ar_autocovariance, information_inverse, toeplitz_sandwich
 
 #: Free runs whose sensitivities are computed in one compiled problem (memory: samples
 #: x outputs x modes per batch).
@@ -241,7 +241,7 @@ class Information:
 
     def covariance(self) -> np.ndarray:
         """Predicted white covariance of (theta, z) [SI^2, -]."""
-        return _inv(self.F)
+        return information_inverse(self.F)
 
     def sigma(self, C: np.ndarray | None = None) -> np.ndarray:
         """Predicted sigma of theta [SI] (coloured-residual inflation applied)."""
@@ -252,7 +252,7 @@ class Information:
         """The table's share of each sigma [SI]: sqrt(total variance - variance with the
         table known)."""
         g = slice(0, self.ng)
-        held = np.diag(_inv(self.F[g, g]))
+        held = np.diag(information_inverse(self.F[g, g]))
         tot = np.diag(self.covariance())[g]
         return self.inflation * np.sqrt(np.clip(tot - held, 0.0, None))
 
@@ -289,17 +289,6 @@ def coloured_covariance(ng: int, K: int, runs: Sequence[RunInfo]) -> tuple[np.nd
         M[np.ix_(idx, idx)] += r.M
         B[np.ix_(idx, idx)] += r.B
         o += r.n_n
-    Mi = _inv(M)
+    Mi = information_inverse(M)
     cov = Mi @ B @ Mi
     return cov[:ng, :ng], Mi[:ng, :ng]
-
-
-def _inv(M: np.ndarray) -> np.ndarray:
-    """Inverse of an information matrix (pseudo-inverse when singular)."""
-    try:
-        out = np.linalg.inv(M)
-        if np.all(np.isfinite(out)):
-            return 0.5 * (out + out.T)
-    except np.linalg.LinAlgError:
-        pass
-    return np.linalg.pinv(M, hermitian=True)

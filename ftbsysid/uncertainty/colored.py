@@ -277,13 +277,13 @@ def cramer_rao(
             R = autocorrelation(r, L) * (1.0 - np.arange(L + 1) / (L + 1.0))[:, None, None]
         lags.append(R.shape[0] - 1)
         B += toeplitz_sandwich(G, R)
-    Minv = _inv(M)
+    Minv = information_inverse(M)
     cov = Minv @ B @ Minv
     return CramerRao(cov=0.5 * (cov + cov.T), cov_white=Minv, max_lag=tuple(lags))
 
 
-def _inv(M: np.ndarray) -> np.ndarray:
-    """Inverse of an information matrix; pseudo-inverse when it is singular."""
+def information_inverse(M: np.ndarray) -> np.ndarray:
+    """Inverse of an information matrix, symmetrised; pseudo-inverse when it is singular."""
     try:
         inv = np.linalg.inv(M)
         if np.all(np.isfinite(inv)):
