@@ -30,6 +30,34 @@ __all__ = ["levenberg_marquardt_qr"]
 FACTOR = 100.0
 
 
+#: The Gram matrix J^T J stands in for the QR factor of J when its eigenvalues span
+#: less than this ratio (J's condition number below 1e5): the squared condition number
+#: then leaves the smallest singular values at least 6 significant digits.
+GRAM_RCOND = 1e-10
+
+
+def _factor(Js: np.ndarray, r: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The trust-region step's pieces of the scaled Jacobian ``Js`` at residual ``r`` (``g
+    = Js^T r``): ``(sv, Vt, c, R, qtr)`` with ``R = U diag(sv) Vt`` a triangular or
+    square factor (``R^T R = Js^T Js``), ``c = U^T Q^T r`` and ``qtr`` of the same norm
+    as ``Q^T r``.
+
+    From the eigen-decomposition of the n x n Gram matrix when ``Js`` is well
+    conditioned (:data:`GRAM_RCOND`), an order of magnitude cheaper than the QR of the
+    tall ``Js``; then ``R = diag(sv) Vt`` and ``c = diag(1/sv) Vt g``. Otherwise LAPACK's
+    QR of ``Js`` and the SVD of its factor, which keep the accuracy of ``Js`` itself.
+    """
+    w, V = np.linalg.eigh(Js.T @ Js)
+    if w.size and w[0] > GRAM_RCOND * w[-1] > 0.0:
+        sv = np.sqrt(w[::-1])
+        Vt = V[:, ::-1].T
+        c = (Vt @ g) / sv
+        return sv, Vt, c, sv[:, None] * Vt, c
+    qtr, R = qr_multiply(Js, r, mode="right")
+    U, sv, Vt = np.linalg.svd(R)
+    return sv, Vt, U.T @ qtr, R, qtr
+
+
 def _step_for_radius(sv: np.ndarray, c: np.ndarray, Vt: np.ndarray, delta: float,
                      par: float) -> tuple[np.ndarray, float]:
     """The Levenberg-Marquardt step of length ``delta`` (or the shorter Gauss-Newton step).
@@ -154,15 +182,13 @@ def levenberg_marquardt_qr(fun: Callable[[np.ndarray], np.ndarray], jac: Callabl
             J = jac(x)
             njev += 1
             Js = J * scale
-            qtr, R = qr_multiply(Js, r, mode="right")
             g = Js.T @ r
+            sv, Vt, c, R, qtr = _factor(Js, r, g)
             norms = np.linalg.norm(Js, axis=0)
             if np.max(np.abs(g) / np.where(norms > 0, norms, np.inf)) <= gtol * np.sqrt(2.0 * cost) \
                     or 0.5 * float(qtr @ qtr) < gn_tol:
                 status = 1 if 0.5 * float(qtr @ qtr) >= gn_tol else 2
                 break
-            U, sv, Vt = np.linalg.svd(R)
-            c = U.T @ qtr
             u_norm = float(np.linalg.norm(x / scale))
             if njev == 1:
                 delta = FACTOR * u_norm if u_norm > 0 else FACTOR

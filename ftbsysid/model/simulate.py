@@ -41,6 +41,7 @@ from . import kernel
 from .effects import NO_EFFECTS_ARRAY, Effects
 from .params import PACKED_NAMES, ModelParams, pack_params
 from .tables import PackedTables, StaticTables
+from .threads import run_order, run_pieces
 
 # The compiled kernel indexes the parameter vector by constants; keep them in step.
 assert PACKED_NAMES.index("C_pd") == kernel.P_C_PD
@@ -427,8 +428,18 @@ def simulate_many_raw(
     its perturbations; ``out`` (m, N_total, 12) and ``stops`` (m, n_runs) int64 are
     filled in place. Arguments as returned by :func:`concat_runs`.
     """
-    kernel.simulate_batch(thetas, packed.phi, packed.gamma, packed.cmu, packed.coef,
-                           packed.k0, eff, t_cat, cmu_cat, offsets, x0s, out, stops)
+    def piece(j: slice, r: slice) -> Any:
+        a, b = offsets[r.start], offsets[r.stop]
+        return lambda: kernel.simulate_batch(thetas[j], packed.phi, packed.gamma, packed.cmu, packed.coef,
+                                             packed.k0, eff, t_cat[a:b], cmu_cat[a:b], offsets[r.start:r.stop + 1] - a,
+                                             x0s[r], out[j, a:b], stops[j, r])
+
+    m, n_runs = thetas.shape[0], offsets.shape[0] - 1
+    if m > 1:  # parameter vectors apart: each piece's rows stay contiguous
+        pieces = [piece(slice(j, j + 1), slice(0, n_runs)) for j in range(m)]
+    else:
+        pieces = [piece(slice(0, 1), slice(r, r + 1)) for r in run_order(offsets)]
+    run_pieces(pieces, m * t_cat.shape[0])
 
 
 def simulate_many(
@@ -579,8 +590,15 @@ def simulate_sens_raw(
         mode_coef = np.zeros((0, *np.shape(packed.coef)))
     if cmu0 is None:
         cmu0 = np.asarray(cmu_cat, float)[np.asarray(offsets)[:-1]]
-    kernel.simulate_sens_batch(theta, packed.phi, packed.gamma, packed.cmu, packed.coef, packed.k0,
-                                t_cat, cmu_cat, offsets, x0s, int(kmax), vary,
-                                4 if initial_conditions else 0, cols, out, sout, stops,
-                                np.ascontiguousarray(mode_coef, dtype=float),
-                                np.ascontiguousarray(cmu0, dtype=float))
+    mode_coef = np.ascontiguousarray(mode_coef, dtype=float)
+    cmu0 = np.ascontiguousarray(cmu0, dtype=float)
+    n_ic = 4 if initial_conditions else 0
+
+    def piece(r: int) -> Any:
+        a, b = offsets[r], offsets[r + 1]
+        return lambda: kernel.simulate_sens_batch(theta, packed.phi, packed.gamma, packed.cmu, packed.coef,
+                                                  packed.k0, t_cat[a:b], cmu_cat[a:b], offsets[r:r + 2] - a,
+                                                  x0s[r:r + 1], int(kmax), vary, n_ic, cols, out[a:b], sout[a:b],
+                                                  stops[r:r + 1], mode_coef, cmu0[r:r + 1])
+
+    run_pieces([piece(r) for r in run_order(offsets)], t_cat.shape[0])

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any, Callable, Mapping, NamedTuple
+from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
@@ -233,9 +233,10 @@ class StaticTables:
         dg = _slope_matrix(self.gamma)
         coef = np.empty((self.phi.size, self.gamma.size, self.cmu.size, 2, 4))
         for q, v in enumerate((self.M_phi, self.M_gamma)):
-            fp = np.einsum("ia,ajk->ijk", dp, v)
-            fg = np.einsum("jb,ibk->ijk", dg, v)
-            fpg = np.einsum("jb,ibk->ijk", dg, fp)
+            # slopes along phi (the first axis) and along gamma (the second, per phi node)
+            fp = (dp @ v.reshape(v.shape[0], -1)).reshape(v.shape)
+            fg = np.matmul(dg, v)
+            fpg = np.matmul(dg, fp)
             coef[..., q, 0] = v
             coef[..., q, 1] = fp
             coef[..., q, 2] = fg
@@ -305,3 +306,39 @@ class StaticTables:
         return ((p >= self.phi[0]) & (p <= self.phi[-1])
                 & (g >= self.gamma[0]) & (g <= self.gamma[-1])
                 & (c >= self.cmu[0]) & (c <= self.cmu[-1]))
+
+    def cmu_slices(self, levels: Any) -> "StaticTables":
+        """The table on the cmu levels ``levels`` (indices into ``cmu``, increasing, the
+        no-blowing one among them) alone.
+
+        Interpolation in cmu is piecewise linear between neighbouring levels, and the
+        packed node data of a level depend on that level alone, so at any cmu whose two
+        neighbouring levels are both kept (:func:`cmu_levels_read`) this table is the
+        full one bit for bit, for a fraction of the memory and packing.
+        """
+        k = np.asarray(levels, dtype=np.int64)
+        if k.size == self.cmu.size:
+            return self
+        return StaticTables(self.phi, self.gamma, self.cmu[k], self.M_phi[:, :, k], self.M_gamma[:, :, k])
+
+
+def cmu_levels_read(cax: np.ndarray, ranges: Sequence[tuple[float, float]]) -> np.ndarray:
+    """The indices of the levels of the cmu axis ``cax`` that the interpolant reads for
+    every cmu in the intervals ``ranges`` [(lo, hi), ...] [-], and the no-blowing level.
+
+    The rule of ``kernel.cmu_weights``: cmu is clamped to the axis, and the value at cmu
+    is read from the two levels around it (the last two at or beyond the end).
+    """
+    cax = np.asarray(cax, float)
+    n = cax.size
+    keep = set(np.flatnonzero(cax == 0.0).tolist())
+    if n == 1:
+        return np.zeros(1, np.int64)
+
+    def left(c: float) -> int:
+        cc = min(max(c, cax[0]), cax[-1])
+        return int(min(max(np.searchsorted(cax, cc, side="right") - 1, 0), n - 2))
+
+    for lo, hi in ranges:
+        keep.update(range(left(float(lo)), left(float(hi)) + 2))
+    return np.array(sorted(keep), np.int64)

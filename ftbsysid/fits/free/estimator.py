@@ -254,11 +254,12 @@ class FreeFit:
         return P
 
     def _problem(self, data: list[FreeRunData], tables: StaticTables, theta: np.ndarray, vary: list[int],
-                 modes: Sequence[Any], n_z: int, mode_coef: Sequence[np.ndarray] | None = None) -> OutputErrorProblem:
+                 modes: Sequence[Any], n_z: int, mode_coef: Sequence[np.ndarray] | None = None,
+                 levels: np.ndarray | None = None) -> OutputErrorProblem:
         """The output-error problem of this fit on ``modes`` (the first ``n_z`` fitted;
-        ``mode_coef`` their packed node data when known)."""
+        ``mode_coef`` their packed node data on the cmu ``levels`` when known)."""
         return OutputErrorProblem(data, tables, theta, vary, self.outputs, modes, n_z, _effects_array(self.effects),
-                                  self.clock_offsets, mode_coef=mode_coef)
+                                  self.clock_offsets, mode_coef=mode_coef, levels=levels)
 
     def _set_up(self, data: list[FreeRunData], tables: StaticTables, P: Any, modes: tuple[Any, ...],
                 n_lead: int | None) -> _Fitting:
@@ -279,7 +280,8 @@ class FreeFit:
         f = fitting
         starts = start_points(f.x0, f.names, f.bounds, self.starts, self.params or (), self.seed)
         fitting.found, fitting.iterations = minimise(
-            lambda data: self._problem(data, f.tables, f.theta, f.vary, f.modes, f.prob.n_z, f.prob.mode_coef),
+            lambda data: self._problem(data, f.tables, f.theta, f.vary, f.modes, f.prob.n_z, f.prob.mode_coef,
+                                       f.prob.levels),
             f.prob, starts,
             self.horizons, f.bounds, self.max_nfev)
 
@@ -288,7 +290,7 @@ class FreeFit:
         f = fitting
         ref = refit_informed(f.prob, f.sol, f.modes, f.bounds, 2 * self.max_nfev,
                              lambda modes, n_z, coef: self._problem(f.data, f.tables, f.theta, f.vary, modes, n_z,
-                                                                    coef))
+                                                                    coef, f.prob.levels))
         if ref is None:
             return
         sol, fitting.prob, fitting.modes, _, fitting.bounds, fitting.lis_info = ref

@@ -33,7 +33,7 @@ from ftbsysid.model.simulate import (
     simulate_raw,
     simulate_sens_raw,
 )
-from ftbsysid.model.tables import PackedTables
+from ftbsysid.model.tables import PackedTables, cmu_levels_read
 
 #: Nuisance parameters per run: phi0, gamma0, phi_d0, gamma_d0.
 N_NUISANCE = 4
@@ -66,6 +66,18 @@ def mode_arrays(m: Any) -> tuple[np.ndarray, np.ndarray]:
 KMAX = 8
 
 
+def run_levels(tables: StaticTables, data: Sequence[FreeRunData], eff: np.ndarray) -> np.ndarray:
+    """The cmu levels of ``tables`` (indices) that simulations of the runs ``data`` read:
+    those around each run's range of blowing (its samples and the blowing its lags start
+    steady on), and the no-blowing level; all of them when a second-order blowing
+    response (which can overshoot the commanded range) is in the model ``eff``."""
+    if eff[kernel.E_BLOW_WN] > 0.0:
+        return np.arange(tables.cmu.size, dtype=np.int64)
+    ranges = [(min(float(np.min(d.cmu)), float(d.cmu0)), max(float(np.max(d.cmu)), float(d.cmu0)))
+              for d in data if np.size(d.cmu)]
+    return cmu_levels_read(tables.cmu, ranges)
+
+
 class OutputErrorProblem:
     """Residuals and sensitivities of the output-error problem over all runs.
 
@@ -91,27 +103,35 @@ class OutputErrorProblem:
     clock_offsets : bool
         Fit a time offset per run of the suspension channels.
     mode_coef : sequence of ndarray, optional
-        The modes' packed node data (``StaticTables.packed().coef`` of each) when known
-        (another problem on the same modes, or a linear combination of known ones):
-        packing is the costly part of setting a problem up.
+        The modes' packed node data on the cmu levels ``levels`` (``StaticTables.packed().coef``
+        of each mode's ``cmu_slices(levels)``) when known (another problem on the same modes,
+        or a linear combination of known ones): packing is the costly part of setting a
+        problem up.
+    levels : ndarray, optional
+        The cmu levels of ``tables`` (indices) the problem's packed tables hold; default
+        those the runs read (:func:`run_levels`). Given with ``mode_coef`` (they are on these
+        levels); must cover the runs.
     """
 
     def __init__(self, data: list[FreeRunData], tables: StaticTables, theta: np.ndarray,
                  vary: list[int], outputs: Sequence[str], modes: Sequence[Any], n_z: int,
                  eff: np.ndarray, clock_offsets: bool = False,
-                 mode_coef: Sequence[np.ndarray] | None = None) -> None:
+                 mode_coef: Sequence[np.ndarray] | None = None, levels: np.ndarray | None = None) -> None:
         self.data = data
         self.tables = tables
         self.theta0 = theta.copy()
         self.vary = vary
         self.cols = [OUTPUT_COLUMNS[k] for k in outputs]
         self.no = len(self.cols)
-        pk = tables.packed()
+        # the simulations read only the cmu levels around the runs' blowing: the packed
+        # tables and modes hold those alone (the same numbers, a fraction of the memory)
+        self.levels = run_levels(tables, data, eff) if levels is None else np.asarray(levels, np.int64)
+        pk = tables.cmu_slices(self.levels).packed()
         self.pk = pk
         self._coef0: np.ndarray | None = None  # copied only when a table mode is fitted
         self.modes = [StaticTables(tables.phi, tables.gamma, tables.cmu, *mode_arrays(m)) for m in modes]
         if mode_coef is None or len(mode_coef) != len(self.modes):
-            mode_coef = [m.packed().coef for m in self.modes]
+            mode_coef = [m.cmu_slices(self.levels).packed().coef for m in self.modes]
         # packed once: every Jacobian needs the modes, and packing is the costly part
         self.mode_coef = [np.asarray(c, float) for c in mode_coef]
         self.mode_packed = [PackedTables(pk.phi, pk.gamma, pk.cmu, c, pk.k0) for c in self.mode_coef]
@@ -119,7 +139,7 @@ class OutputErrorProblem:
         self._stack_key: tuple[int, ...] | None = None
         self._stack = np.zeros(0)
         self.n_z = n_z  # fitted modes (the first n_z)
-        self.eff = eff
+        self._eff = eff
         self.t_cat = np.ascontiguousarray(np.concatenate([d.t for d in data]))
         self.c_cat = np.ascontiguousarray(np.concatenate([d.cmu for d in data]))
         self.offsets = np.zeros(len(data) + 1, np.int64)
@@ -140,6 +160,24 @@ class OutputErrorProblem:
         #: longest RK4 step of the fit's model, in sample intervals (see ``step_intervals``)
         self.kmax = KMAX
         self._h = max((float(d.t[1] - d.t[0]) for d in data if len(d.t) > 1), default=1e-3)
+
+    @property
+    def eff(self) -> np.ndarray:
+        """Kernel array of the unmodelled effects in the model."""
+        return self._eff
+
+    @eff.setter
+    def eff(self, value: np.ndarray) -> None:
+        # a second-order blowing response can read levels beyond the runs' blowing
+        self._eff = value
+        if value[kernel.E_BLOW_WN] > 0.0 and self.levels.size < self.tables.cmu.size:
+            self.levels = np.arange(self.tables.cmu.size, dtype=np.int64)
+            self.pk = self.tables.packed()
+            self._coef0 = None
+            self.mode_coef = [m.packed().coef for m in self.modes]
+            self.mode_packed = [PackedTables(self.pk.phi, self.pk.gamma, self.pk.cmu, c, self.pk.k0)
+                                for c in self.mode_coef]
+            self._stack_key = None
 
     @property
     def coef0(self) -> np.ndarray:

@@ -183,7 +183,7 @@ def simulate_into(th, pax, gax, cax, coef, k0, eff, t, cmu, x0, mode, pres, out)
     return stop
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # run on several threads (ftbsysid.model.threads)
 def simulate_batch(thetas, pax, gax, cax, coef, k0, eff, t_cat, cmu_cat, offsets, x0s,
                    out, stops):
     """Free runs for several parameter vectors and several runs in one call.

@@ -522,7 +522,7 @@ def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, 
     return stop
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # run on several threads (ftbsysid.model.threads)
 def simulate_sens_batch(th, pax, gax, cax, coef, k0, t_cat, cmu_cat, offsets, x0s, kmax, vary,
                         n_ic, cols, out, sout, stops, mcoef, c0s):
     """All runs for one parameter vector, with sensitivities to the parameters
