@@ -3,6 +3,7 @@ rule that the browser tests run only when asked for."""
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -22,6 +23,11 @@ def _samples(repo: Path) -> Path:
 
 
 SAMPLES = _samples(REPO)
+
+# xdist's workers use the cores already: the simulations of each stay on one thread
+# (tests/model/test_threads.py sets its own counts)
+if os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") != "1":
+    os.environ.setdefault("FTBSYSID_THREADS", "1")
 
 #: Hypothesis examples per property test in the developer's loop (a ``-m`` expression
 #: with ``not slow``): the full suite runs each test's own count (above 2000 in all),

@@ -30,10 +30,11 @@ __all__ = ["levenberg_marquardt_qr"]
 FACTOR = 100.0
 
 
-#: The Gram matrix J^T J stands in for the QR factor of J when its eigenvalues span
-#: less than this ratio (J's condition number below 1e5): the squared condition number
-#: then leaves the smallest singular values at least 6 significant digits.
-GRAM_RCOND = 1e-10
+#: The Gram matrix J^T J stands in for the QR factor of J when, its columns scaled to
+#: unit length, its eigenvalues span less than this ratio (the scaled J's condition
+#: number below about 3e5): the squared condition number then leaves the smallest
+#: singular values at least 5 significant digits, plenty for a trust-region step.
+GRAM_RCOND = 1e-11
 
 
 def _factor(Js: np.ndarray, r: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -42,17 +43,22 @@ def _factor(Js: np.ndarray, r: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, .
     square factor (``R^T R = Js^T Js``), ``c = U^T Q^T r`` and ``qtr`` of the same norm
     as ``Q^T r``.
 
-    From the eigen-decomposition of the n x n Gram matrix when ``Js`` is well
-    conditioned (:data:`GRAM_RCOND`), an order of magnitude cheaper than the QR of the
-    tall ``Js``; then ``R = diag(sv) Vt`` and ``c = diag(1/sv) Vt g``. Otherwise LAPACK's
-    QR of ``Js`` and the SVD of its factor, which keep the accuracy of ``Js`` itself.
+    From the eigen-decomposition of the n x n Gram matrix, its columns equilibrated
+    (column scaling leaves the relative accuracy of each column's part of R), when that
+    is well conditioned (:data:`GRAM_RCOND`), an order of magnitude cheaper than the QR
+    of the tall ``Js``; then ``R = diag(sqrt(w)) V^T D``, D the column norms, and
+    ``c = diag(1/sv) Vt g``. Otherwise LAPACK's QR of ``Js`` and the SVD of its factor,
+    which keep the accuracy of ``Js`` itself.
     """
-    w, V = np.linalg.eigh(Js.T @ Js)
-    if w.size and w[0] > GRAM_RCOND * w[-1] > 0.0:
-        sv = np.sqrt(w[::-1])
-        Vt = V[:, ::-1].T
-        c = (Vt @ g) / sv
-        return sv, Vt, c, sv[:, None] * Vt, c
+    A = Js.T @ Js
+    d = np.sqrt(np.diag(A))
+    if np.all(d > 0.0):
+        w, V = np.linalg.eigh(A / np.outer(d, d))
+        if w[0] > GRAM_RCOND * w[-1]:
+            R = (np.sqrt(w)[:, None] * V.T) * d[None, :]
+            _, sv, Vt = np.linalg.svd(R)
+            c = (Vt @ g) / sv
+            return sv, Vt, c, R, c
     qtr, R = qr_multiply(Js, r, mode="right")
     U, sv, Vt = np.linalg.svd(R)
     return sv, Vt, U.T @ qtr, R, qtr
