@@ -3,8 +3,9 @@
 The free fit has a few hundred unknowns (the table modes among them) and tens of
 thousands of residuals. MINPACK's ``lmder`` (scipy's ``method="lm"``) factors that tall
 Jacobian with its own unblocked Householder loop at every iteration, which costs more
-than the simulations. Here the Jacobian is factored once per iteration by LAPACK's
-blocked QR and the small triangular factor by an SVD, so that every trial step costs a
+than the simulations. Here the Jacobian is factored once per iteration, from its Gram
+matrix when that is well conditioned and by LAPACK's blocked QR otherwise
+(:func:`step_factor`), and the small factor by an SVD, so that every trial step costs a
 few n-vectors. The trust-region logic is MINPACK's (Moré, "The Levenberg-Marquardt
 algorithm: implementation and theory", 1978): the step whose length is the trust
 radius, the radius shrunk after a poor step and widened after a good one, the same
@@ -24,7 +25,7 @@ from scipy.optimize import OptimizeResult
 
 from ftbsysid.util import blas_limited
 
-__all__ = ["levenberg_marquardt_qr"]
+__all__ = ["GRAM_RCOND", "levenberg_marquardt_qr", "step_factor"]
 
 #: MINPACK's initial trust radius, in units of the scaled start's length.
 FACTOR = 100.0
@@ -37,7 +38,7 @@ FACTOR = 100.0
 GRAM_RCOND = 1e-11
 
 
-def _factor(Js: np.ndarray, r: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, ...]:
+def step_factor(Js: np.ndarray, r: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, ...]:
     """The trust-region step's pieces of the scaled Jacobian ``Js`` at residual ``r`` (``g
     = Js^T r``): ``(sv, Vt, c, R, qtr)`` with ``R = U diag(sv) Vt`` a triangular or
     square factor (``R^T R = Js^T Js``), ``c = U^T Q^T r`` and ``qtr`` of the same norm
@@ -189,7 +190,7 @@ def levenberg_marquardt_qr(fun: Callable[[np.ndarray], np.ndarray], jac: Callabl
             njev += 1
             Js = J * scale
             g = Js.T @ r
-            sv, Vt, c, R, qtr = _factor(Js, r, g)
+            sv, Vt, c, R, qtr = step_factor(Js, r, g)
             norms = np.linalg.norm(Js, axis=0)
             if np.max(np.abs(g) / np.where(norms > 0, norms, np.inf)) <= gtol * np.sqrt(2.0 * cost) \
                     or 0.5 * float(qtr @ qtr) < gn_tol:

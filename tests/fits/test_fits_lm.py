@@ -1,5 +1,5 @@
 """The free fit's Levenberg-Marquardt (:mod:`ftbsysid.fits.lm`): MINPACK's trust-region
-logic on a LAPACK QR factor.
+logic on a factor of the Jacobian from its Gram matrix or LAPACK's QR.
 
 References: the NIST StRD certified values of Misra1a and BoxBOD
 (``y = b1 (1 - exp(-b2 x))``, from both certified starts); scipy's MINPACK ``lmder`` on
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from ftbsysid.fits.lm import levenberg_marquardt_qr
+from ftbsysid.fits.lm import GRAM_RCOND, levenberg_marquardt_qr, step_factor
 from ftbsysid.util import BLAS_THREADS_VARIABLE, blas_limited
 from nist_data import read_nist
 
@@ -106,3 +106,41 @@ def test_blas_limited_restores_the_limit(monkeypatch):
     with blas_limited():
         untouched = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
     assert untouched == before
+
+
+def _qr_pieces(J, r):
+    """The step's pieces from the QR of J and the SVD of its factor (the reference)."""
+    Q, R = np.linalg.qr(J)
+    U, sv, Vt = np.linalg.svd(R)
+    return sv, Vt, U.T @ (Q.T @ r)
+
+
+@pytest.mark.parametrize("spread", [1e-4, 1.0])
+def test_the_gram_factor_gives_the_qr_step(spread):
+    """Columns of scales 1e-4..1e4 (or equal), well conditioned once equilibrated: the
+    singular values, the Gauss-Newton step and |Q^T r| of the Gram path agree with the
+    QR's to 1e-7 relative; the factor's R^T R is J^T J."""
+    rng = np.random.default_rng(3)
+    J = rng.normal(size=(4000, 25)) * np.logspace(np.log10(spread), -np.log10(spread), 25)
+    r = rng.normal(size=4000)
+    sv, Vt, c, R, qtr = step_factor(J, r, J.T @ r)
+    sv0, Vt0, c0 = _qr_pieces(J, r)
+    np.testing.assert_allclose(sv, sv0, rtol=1e-7)
+    np.testing.assert_allclose(Vt.T @ (c / sv), Vt0.T @ (c0 / sv0), rtol=1e-7)
+    assert abs(np.linalg.norm(qtr) / np.linalg.norm(c0) - 1.0) < 1e-7
+    np.testing.assert_allclose(R.T @ R, J.T @ J, rtol=1e-9, atol=1e-9 * np.abs(J.T @ J).max())
+
+
+def test_an_ill_conditioned_jacobian_takes_the_qr():
+    """Two columns that differ by 1e-7 (equilibrated condition number ~1e7, far beyond
+    what the Gram matrix resolves): the QR path, whose smallest singular value is that of
+    J itself to 1e-6, where the Gram matrix's would be lost in its round-off."""
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=3000)
+    J = np.column_stack([a, a + 1e-7 * rng.normal(size=3000), rng.normal(size=3000)])
+    r = rng.normal(size=3000)
+    w = np.linalg.eigvalsh((J / np.linalg.norm(J, axis=0)).T @ (J / np.linalg.norm(J, axis=0)))
+    assert w[0] < GRAM_RCOND * w[-1]
+    sv, _, _, R, _ = step_factor(J, r, J.T @ r)
+    assert np.allclose(R, np.triu(R))  # the QR's triangular factor
+    np.testing.assert_allclose(sv, np.linalg.svd(J, compute_uv=False), rtol=1e-6)
