@@ -42,7 +42,8 @@ __all__ = ["DaskMissing", "Executor", "dask_available", "parallel_map"]
 
 #: Thread pools limited to one thread in each local worker process, as Dask's nanny does:
 #: the workers already use every core.
-_ONE_THREAD = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")
+_ONE_THREAD = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS",
+               "FTBSYSID_THREADS")
 
 
 class DaskMissing(ImportError):
@@ -165,7 +166,8 @@ class Executor:
                 # silence_logs: task errors are raised by map() and connection errors by
                 # client(); the workers' shutdown chatter on a loaded machine is noise
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                             dashboard_address=None, silence_logs=logging.CRITICAL)
+                                             dashboard_address=None, silence_logs=logging.CRITICAL,
+                                             env={k: "1" for k in _ONE_THREAD})
                 self._client = Client(self._cluster)
                 self._own_client = True
             elif isinstance(sched, Client):

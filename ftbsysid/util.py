@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import sys
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -28,18 +29,25 @@ def blas_threads() -> int:
         return 1
 
 
+_controller: list[Any] = []  # [ThreadpoolController, modules loaded when it looked]
+
+
 @contextmanager
 def blas_limited() -> Iterator[None]:
     """Run the enclosed BLAS and LAPACK calls on :func:`blas_threads` threads (one by
-    default); a no-op when the limit is 0. The libraries are looked up at each call, so
-    one loaded since the last call (scipy's own OpenBLAS) is limited too."""
+    default); a no-op when the limit is 0. The libraries are looked up again whenever a
+    module was imported since the last look (a library comes with its extension module:
+    scipy's own OpenBLAS is limited too), and not otherwise, for the look-up scans every
+    loaded library and costs more than a small solve."""
     n = blas_threads()
     if n == 0:
         yield
         return
-    from threadpoolctl import threadpool_limits
+    from threadpoolctl import ThreadpoolController
 
-    with threadpool_limits(limits=n, user_api="blas"):
+    if not _controller or _controller[1] != len(sys.modules):
+        _controller[:] = [ThreadpoolController(), len(sys.modules)]
+    with _controller[0].limit(limits=n, user_api="blas"):
         yield
 
 

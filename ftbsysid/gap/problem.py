@@ -21,7 +21,7 @@ from ftbsysid.gap.data import FREE_COLUMNS, GapData
 from ftbsysid.model import StaticTables
 from ftbsysid.model.effects import EFFECTS, Effects, apply_sensor_effects
 from ftbsysid.model.params import PACKED_NAMES
-from ftbsysid.model.simulate import LockedInputs, locked_inputs, sensitivities_supported, simulate_locked_inputs
+from ftbsysid.model.simulate import LockedInputs, locked_inputs, sensitivities_supported, simulate_locked_many
 
 __all__ = ["FAST_JAC", "GapProblem", "effect_fields"]
 
@@ -137,8 +137,7 @@ class GapProblem:
             # the parameters: prepared once for the refit's every residual
             self._locked = [locked_inputs(self.tables, s.t, s.phi, s.gamma, s.cmu) for s in self.data.step]
         out = []
-        for s, inputs in zip(self.data.step, self._locked):
-            tr = simulate_locked_inputs(th, self.tables, inputs, effects=eff)
+        for s, tr in zip(self.data.step, simulate_locked_many(th, self.tables, self._locked, effects=eff)):
             m = np.column_stack([tr.M_phi_A, tr.M_gamma_A])
             m = m - m[: max(1, int(np.searchsorted(s.t, s.t_step)) - 2)].mean(axis=0)
             pred = np.empty_like(m)

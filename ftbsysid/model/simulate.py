@@ -387,6 +387,23 @@ def simulate_locked_inputs(params: ModelParams | np.ndarray, tables: StaticTable
     return Trajectory.from_out(inputs.t, inputs.cmu, out, -1)
 
 
+def simulate_locked_many(params: ModelParams | np.ndarray, tables: StaticTables, inputs: Sequence[LockedInputs],
+                         effects: Effects | None = None) -> list[Trajectory]:
+    """:func:`simulate_locked_inputs` of several locked runs, split over the simulation
+    threads (:mod:`ftbsysid.model.threads`; the same numbers as one by one)."""
+    pk = tables.packed()
+    th, eff = _theta(params), _eff(effects)
+    outs = [np.empty((i.t.size, kernel.N_OUT)) for i in inputs]
+
+    def piece(i: LockedInputs, out: np.ndarray) -> Any:
+        return lambda: kernel.simulate_into(th, pk.phi, pk.gamma, pk.cmu, pk.coef, pk.k0, eff, i.t, i.cmu, i.x0,
+                                            kernel.MODE_PRESCRIBED, i.prescribed, out)
+
+    order = sorted(range(len(inputs)), key=lambda k: -inputs[k].t.size)
+    run_pieces([piece(inputs[k], outs[k]) for k in order], sum(i.t.size for i in inputs))
+    return [Trajectory.from_out(i.t, i.cmu, o, -1) for i, o in zip(inputs, outs)]
+
+
 def concat_runs(runs: Sequence[tuple[Any, Any, Any]]) -> tuple[np.ndarray, ...]:
     """Validate and concatenate runs [(t, cmu, x0), ...] for :func:`simulate_many_raw`.
 

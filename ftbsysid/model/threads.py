@@ -8,9 +8,9 @@ time. The number of threads is, in order:
 
 - :func:`set_simulation_threads` (a program or a test);
 - the environment variable ``FTBSYSID_THREADS`` (an integer >= 1);
-- 1 when ``NUMBA_NUM_THREADS`` or ``OMP_NUM_THREADS`` is ``1``: the mark of a worker
-  process of a pool that uses the cores already (this package's local workers and
-  Dask's nanny set it), where more threads would only compete;
+- 1 when ``NUMBA_NUM_THREADS`` is ``1``: a process asked to keep its compiled code on
+  one thread (this package's local workers set both variables: the workers use the
+  cores already, and more threads would only compete);
 - else the cores this process may use, at most :data:`MAX_THREADS`.
 
 A batch smaller than :data:`MIN_SAMPLES` samples runs on the calling thread: the pool's
@@ -70,7 +70,7 @@ def simulation_threads() -> int:
         if n < 1:
             raise ValueError(f"{ENV}={text!r}: expected an integer >= 1")
         return n
-    if "1" in (os.environ.get("NUMBA_NUM_THREADS", "").strip(), os.environ.get("OMP_NUM_THREADS", "").strip()):
+    if os.environ.get("NUMBA_NUM_THREADS", "").strip() == "1":
         return 1
     try:
         cores = len(os.sched_getaffinity(0))

@@ -102,7 +102,9 @@ def test_the_number_of_threads_follows_the_rule(monkeypatch, n_threads) -> None:
         monkeypatch.delenv(k, raising=False)
     n = threads.simulation_threads()
     assert 1 <= n <= threads.MAX_THREADS
-    monkeypatch.setenv("OMP_NUM_THREADS", "1")  # a pool's worker process
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")  # BLAS on one thread (the command line's default) ...
+    assert threads.simulation_threads() == n
+    monkeypatch.setenv("NUMBA_NUM_THREADS", "1")  # ... and a pool's worker process
     assert threads.simulation_threads() == 1
     monkeypatch.setenv(threads.ENV, "3")  # the variable wins over the worker's mark
     assert threads.simulation_threads() == 3

@@ -108,7 +108,7 @@ def _store_attitude(out, n, x, prescribed, p0, p1, p2, p3):
         out[n, 3] = x[3]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # run on several threads (ftbsysid.model.threads)
 def simulate_into(th, pax, gax, cax, coef, k0, eff, t, cmu, x0, mode, pres, out):
     """Classical RK4 on the grid ``t``; fills ``out`` (N, 12); returns the stop index.
 
