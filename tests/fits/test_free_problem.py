@@ -99,3 +99,52 @@ def test_table_mode_steps_equal_the_moved_table(tables) -> None:
         pk, x0 = prob.mode_step(prob.packed(z), prob.x0s(ic, z), ic, k, dz)
         np.testing.assert_allclose(pk.coef, prob.packed(zp).coef, rtol=0, atol=1e-14)
         np.testing.assert_allclose(x0, prob.x0s(ic, zp), rtol=0, atol=1e-14)
+
+
+def test_levels_read_follow_the_interpolants_rule() -> None:
+    """cmu is read from the two levels around it (piecewise linear, clamped to the axis:
+    ``kernel.cmu_weights``), and the no-blowing level always: on the axis 0, 1, 2, 5, 10,
+    20 e-3, a blowing of 10.5e-3 reads levels 4, 5; exactly 5e-3, levels 3, 4 (the rule
+    puts a node's value in the interval to its right); 30e-3 and -10e-3, the end
+    intervals; a range, every level it spans."""
+    from ftbsysid.model.tables import cmu_levels_read
+
+    cax = np.array([0.0, 1e-3, 2e-3, 5e-3, 10e-3, 20e-3])
+    assert cmu_levels_read(cax, [(10.5e-3, 10.6e-3)]).tolist() == [0, 4, 5]
+    assert cmu_levels_read(cax, [(5e-3, 5e-3)]).tolist() == [0, 3, 4]
+    assert cmu_levels_read(cax, [(30e-3, 30e-3), (-10e-3, -10e-3)]).tolist() == [0, 1, 4, 5]
+    assert cmu_levels_read(cax, [(0.5e-3, 6e-3)]).tolist() == [0, 1, 2, 3, 4]
+
+
+def test_the_problem_on_its_runs_levels_is_the_full_tables_problem(tables) -> None:
+    """A problem holds its table and modes on the cmu levels its runs read: its residuals
+    and Jacobian (table modes fitted, the runs blown at 4e-3 after a step and at 6e-3
+    throughout) are those of the same problem on every level, to rounding (1e-12)."""
+    from ftbsysid.fits import free as ff
+
+    rng = np.random.default_rng(5)
+    shape = tables.M_phi.shape
+    modes = [(1e-3 * rng.standard_normal(shape), 1e-3 * rng.standard_normal(shape)) for _ in range(3)]
+    p = PAPER_TABLE1
+    t = np.arange(600) * H
+    cmus = [np.where(t > 0.2, 0.004, 0.0), np.full(t.size, 0.006)]
+    data = [ff.FreeRunData(run_id=f"r{r}", path="-", t0=0.0, t=t, y=0.01 * rng.standard_normal((t.size, 2)),
+                           cmu=c, x0=np.array([0.05 - 0.08 * r, 0.02, 0.1, 0.0]), sigma=np.array([4e-4, 2e-4]),
+                           t_stop=None) for r, c in enumerate(cmus)]
+    args = (data, tables, pack_params(p), [0, 1, 3], ("phi", "gamma"), modes, 2, NO_EFFECTS_ARRAY)
+    sub = ff.OutputErrorProblem(*args)
+    full = ff.OutputErrorProblem(*args, levels=np.arange(tables.cmu.size))
+    assert sub.levels.tolist() == [2, 3]  # 0 and 0.01 of the axis -0.02 .. 0.02
+    x = np.concatenate([pack_params(p)[[0, 1, 3]], data[0].x0, data[1].x0, [0.4, -0.8]])
+    np.testing.assert_allclose(sub.residual(x), full.residual(x), rtol=1e-12, atol=1e-12)
+    steps = np.full(x.size, 1e-6)
+    Js, Jf = sub.jac(x, steps), full.jac(x, steps)
+    np.testing.assert_allclose(Js, Jf, rtol=1e-10, atol=1e-10 * np.abs(Jf).max())
+    # a second-order blowing response set later can overshoot the runs' blowing: all levels
+    from ftbsysid.model import kernel
+
+    eff = NO_EFFECTS_ARRAY.copy()
+    eff[kernel.E_BLOW_WN] = 20.0
+    sub.eff = eff
+    assert sub.levels.size == tables.cmu.size and sub.pk.coef.shape == tables.packed().coef.shape
+    assert len(sub.mode_coef) == 3 and sub.mode_coef[0].shape == sub.pk.coef.shape
