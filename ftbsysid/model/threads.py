@@ -3,8 +3,7 @@ call split over a small pool of threads.
 
 The batch kernels release the GIL (``nogil``) and simulate every run on its own, so a
 batch cut into pieces and run on several threads gives bit-identical results with any
-number of threads; on a 2-core machine a fit's forward passes take about half the
-time. The number of threads is, in order:
+number of threads. The number of threads is, in order:
 
 - :func:`set_simulation_threads` (a program or a test);
 - the environment variable ``FTBSYSID_THREADS`` (an integer >= 1);
