@@ -379,12 +379,7 @@ def simulate_locked_inputs(params: ModelParams | np.ndarray, tables: StaticTable
                            effects: Effects | None = None) -> Trajectory:
     """:func:`simulate_locked` on inputs prepared by :func:`locked_inputs` (the same
     numbers, without preparing them again)."""
-    pk = tables.packed()
-    out = np.empty((inputs.t.size, kernel.N_OUT))
-    kernel.simulate_into(_theta(params), pk.phi, pk.gamma, pk.cmu, pk.coef, pk.k0,
-                          _eff(effects), inputs.t, inputs.cmu, inputs.x0, kernel.MODE_PRESCRIBED,
-                          inputs.prescribed, out)
-    return Trajectory.from_out(inputs.t, inputs.cmu, out, -1)
+    return simulate_locked_many(params, tables, [inputs], effects)[0]
 
 
 def simulate_locked_many(params: ModelParams | np.ndarray, tables: StaticTables, inputs: Sequence[LockedInputs],
