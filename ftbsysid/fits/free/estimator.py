@@ -25,7 +25,7 @@ from ftbsysid.fits.free.data import (
     prepare_free_runs,
 )
 from ftbsysid.fits.free.problem import N_NUISANCE, OutputErrorProblem
-from ftbsysid.fits.free.solve import minimise
+from ftbsysid.fits.free.solve import MAX_NFEV, minimise
 from ftbsysid.fits.free.starts import (
     Bounds,
     apply_user_params,
@@ -145,7 +145,10 @@ class FreeFit:
         the builtin ``map``. The resamples are drawn here, so the result does not
         depend on it.
     max_nfev : int
-        Iteration limit of the optimiser (Jacobian evaluations).
+        Budget of residual evaluations of each solve (each start over each horizon;
+        the refit on the informed table directions gets twice as much): an upper bound,
+        not a setting of the estimate, since a fit stopped short of its minimum can sit
+        sigmas off it (:data:`ftbsysid.fits.free.solve.MAX_NFEV`).
     effects : Effects, optional
         Unmodelled effects to include in the model (gap diagnosis).
     start : {"equation_error", "generic"}
@@ -171,7 +174,7 @@ class FreeFit:
 
     def __init__(self, params: Any = None, *, outputs: Sequence[str] = ("phi", "gamma"),
                  refine_static: bool = True, n_refine: int | None = None, propagate_tables: bool = True,
-                 bootstrap: int = 0, seed: int = 0, max_nfev: int = 100, effects: Any = None,
+                 bootstrap: int = 0, seed: int = 0, max_nfev: int = MAX_NFEV, effects: Any = None,
                  start: str = "equation_error", horizons: Sequence[float] = (0.5, 1.0),
                  divergence: bool = True, starts: int = 2, executor: Any = None, clock_offsets: bool = True) -> None:
         unknown = set(outputs) - set(OUTPUT_COLUMNS)

@@ -20,6 +20,9 @@ from ftbsysid.fits.lm import levenberg_marquardt_qr
 #: noise-weighted residual) by less than this: the minimum is then within about 0.015
 #: standard errors, far below what any figure of the fit resolves.
 GN_TOL = 1e-4
+#: Default budget of residual evaluations of one solve (``FreeFit(max_nfev=...)``): most
+#: fits converge within 40 Jacobians, some divergent campaigns' valleys take 200-300.
+MAX_NFEV = 400
 
 
 def solve(prob: OutputErrorProblem, x0: np.ndarray, bounds: Bounds, max_nfev: int, ftol: float = 1e-12) -> Any:
