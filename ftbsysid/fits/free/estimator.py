@@ -146,9 +146,9 @@ class FreeFit:
         depend on it.
     max_nfev : int
         Budget of residual evaluations of each solve (each start over each horizon;
-        the refit on the informed table directions gets twice as much): an upper bound,
-        not a setting of the estimate, since a fit stopped short of its minimum can sit
-        sigmas off it (:data:`ftbsysid.fits.free.solve.MAX_NFEV`).
+        the refit on the informed table directions gets twice as much). A solve that
+        spends it inside the bounds is continued with the same budget, up to
+        :data:`ftbsysid.fits.free.solve.CONTINUATIONS` times.
     effects : Effects, optional
         Unmodelled effects to include in the model (gap diagnosis).
     start : {"equation_error", "generic"}

@@ -20,9 +20,15 @@ from ftbsysid.fits.lm import levenberg_marquardt_qr
 #: noise-weighted residual) by less than this: the minimum is then within about 0.015
 #: standard errors, far below what any figure of the fit resolves.
 GN_TOL = 1e-4
-#: Default budget of residual evaluations of one solve (``FreeFit(max_nfev=...)``): most
-#: fits converge within 40 Jacobians, some divergent campaigns' valleys take 200-300.
-MAX_NFEV = 400
+#: Default budget of residual evaluations of one solve (``FreeFit(max_nfev=...)``).
+MAX_NFEV = 100
+#: A solve that spends its budget inside the bounds is continued from where it stopped,
+#: with the same budget, up to this many times: most fits converge within 40 Jacobians,
+#: but some divergent campaigns' valleys take 200-300, and a fit stopped short of its
+#: minimum can sit sigmas off it. One that has left the bounds is not continued: the
+#: bounded method takes over from the clipped point, and the unbounded iteration out
+#: there can crawl through a diverging model for the whole budget.
+CONTINUATIONS = 3
 
 
 def solve(prob: OutputErrorProblem, x0: np.ndarray, bounds: Bounds, max_nfev: int, ftol: float = 1e-12) -> Any:
@@ -32,7 +38,8 @@ def solve(prob: OutputErrorProblem, x0: np.ndarray, bounds: Bounds, max_nfev: in
     regularised step on a LAPACK QR factor) follows the narrow valleys of these fits far
     better than the trust-region reflective method; the bounds (positive lags, positive
     effective inertias) are rarely active, and when LM ends outside them the bounded
-    trust-region method takes over from the clipped point.
+    trust-region method takes over from the clipped point. An LM that spends its budget
+    inside the bounds is continued (:data:`CONTINUATIONS`).
 
     Parameters
     ----------
@@ -55,9 +62,20 @@ def solve(prob: OutputErrorProblem, x0: np.ndarray, bounds: Bounds, max_nfev: in
     steps, scale = bounds.steps, bounds.scale
     lo = np.asarray(bounds.lo, float)
     hi = np.asarray(bounds.hi, float)
+    def inside(x: np.ndarray) -> bool:
+        return bool(np.all(x > lo) and np.all(x < hi))
+
     sol = levenberg_marquardt_qr(prob.residual, lambda v: prob.jac(v, steps), x0, scale, max_nfev, ftol=ftol,
                                  gn_tol=GN_TOL)
-    if np.all(sol.x > lo) and np.all(sol.x < hi):
+    for _ in range(CONTINUATIONS):
+        if sol.status != 0 or not inside(sol.x):
+            break
+        more = levenberg_marquardt_qr(prob.residual, lambda v: prob.jac(v, steps), sol.x, scale, max_nfev,
+                                      ftol=ftol, gn_tol=GN_TOL)
+        more.nfev += sol.nfev
+        more.njev += sol.njev
+        sol = more
+    if inside(sol.x):
         return sol
     xc = np.clip(sol.x, lo + 1e-9 * scale, hi - 1e-9 * scale)
     return least_squares(prob.residual, xc, jac=lambda v: prob.jac(v, steps), bounds=(lo, hi), x_scale=scale,
