@@ -62,6 +62,7 @@ def solve(prob: OutputErrorProblem, x0: np.ndarray, bounds: Bounds, max_nfev: in
     steps, scale = bounds.steps, bounds.scale
     lo = np.asarray(bounds.lo, float)
     hi = np.asarray(bounds.hi, float)
+
     def inside(x: np.ndarray) -> bool:
         return bool(np.all(x > lo) and np.all(x < hi))
 
