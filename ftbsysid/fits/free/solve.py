@@ -63,23 +63,24 @@ def solve(prob: OutputErrorProblem, x0: np.ndarray, bounds: Bounds, max_nfev: in
     lo = np.asarray(bounds.lo, float)
     hi = np.asarray(bounds.hi, float)
 
+    def jac(v: np.ndarray) -> np.ndarray:
+        return prob.jac(v, steps)
+
     def inside(x: np.ndarray) -> bool:
         return bool(np.all(x > lo) and np.all(x < hi))
 
-    sol = levenberg_marquardt_qr(prob.residual, lambda v: prob.jac(v, steps), x0, scale, max_nfev, ftol=ftol,
-                                 gn_tol=GN_TOL)
+    sol = levenberg_marquardt_qr(prob.residual, jac, x0, scale, max_nfev, ftol=ftol, gn_tol=GN_TOL)
     for _ in range(CONTINUATIONS):
         if sol.status != 0 or not inside(sol.x):
             break
-        more = levenberg_marquardt_qr(prob.residual, lambda v: prob.jac(v, steps), sol.x, scale, max_nfev,
-                                      ftol=ftol, gn_tol=GN_TOL)
+        more = levenberg_marquardt_qr(prob.residual, jac, sol.x, scale, max_nfev, ftol=ftol, gn_tol=GN_TOL)
         more.nfev += sol.nfev
         more.njev += sol.njev
         sol = more
     if inside(sol.x):
         return sol
     xc = np.clip(sol.x, lo + 1e-9 * scale, hi - 1e-9 * scale)
-    return least_squares(prob.residual, xc, jac=lambda v: prob.jac(v, steps), bounds=(lo, hi), x_scale=scale,
+    return least_squares(prob.residual, xc, jac=jac, bounds=(lo, hi), x_scale=scale,
                          method="trf", max_nfev=max_nfev, ftol=ftol, xtol=1e-12, gtol=1e-12)
 
 
