@@ -12,6 +12,7 @@ Gaussian prior and an optional anchor on the globals and effect fields append ro
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -19,9 +20,10 @@ import numpy as np
 from ftbsysid.fits.free import OutputErrorProblem
 from ftbsysid.gap.data import FREE_COLUMNS, GapData
 from ftbsysid.model import StaticTables
-from ftbsysid.model.effects import EFFECTS, Effects, apply_sensor_effects
+from ftbsysid.model.effects import EFFECTS, SENSOR_FIELDS, Effects, apply_sensor_effects
 from ftbsysid.model.params import PACKED_NAMES
-from ftbsysid.model.simulate import LockedInputs, locked_inputs, sensitivities_supported, simulate_locked_many
+from ftbsysid.model.sensitivity import SENS_EFFECT_FIELDS, effect_vary_code, sensitivities_supported
+from ftbsysid.model.simulate import LockedInputs, locked_inputs, simulate_locked_many
 
 __all__ = ["FAST_JAC", "GapProblem", "effect_fields"]
 
@@ -183,9 +185,11 @@ class GapProblem:
 
     # -- Jacobian: only the parts a parameter touches are recomputed -------------------
     def jac(self, x: np.ndarray, steps: np.ndarray, r0: np.ndarray | None = None) -> np.ndarray:
-        """Forward-difference Jacobian of :meth:`residual` at ``x`` (steps ``steps``);
-        ``r0`` is ``residual(x)`` when the caller has it (the optimiser always does):
-        its free and step parts are not simulated again."""
+        """Jacobian of :meth:`residual` at ``x``: the free runs' columns exact
+        (:meth:`_exact_free_columns`) unless an effect with a history is on, the rest
+        forward differences with steps ``steps``; ``r0`` is ``residual(x)`` when the
+        caller has it (the optimiser always does): its free and step parts are not
+        simulated again."""
         th, eff, ic = self.split(x)
         s = self.shifts(x)
         nfree = self.prob.y.size if self.nf else 0
@@ -196,7 +200,8 @@ class GapProblem:
             r_step = self.step_residual(th, eff).ravel()
         J = np.zeros((nfree + r_step.size + self.n_s + self.i_a.size, self.n_x))
         J[nfree + r_step.size + self.n_s + np.arange(self.i_a.size), self.i_a] = 1.0 / self.a_sig
-        exact = self.nf > 0 and self._exact_free_columns(J, th, eff, ic, s)
+        filled = self._exact_free_columns(J, th, eff, ic, s, steps) if self.nf else None
+        exact = filled is not None
         if self.nf and self.n_g and not exact:
             thetas = np.repeat(th[None, :], self.n_g, axis=0)
             for j, idx in enumerate(self.vary):
@@ -215,7 +220,7 @@ class GapProblem:
             xp = x.copy()
             xp[j] += steps[j]
             thp, effp, icp = self.split(xp)
-            if self.nf:
+            if self.nf and f not in (filled or ()):
                 J[:nfree, j] = (self.free_residual(thp, effp, icp, s).ravel() - r_free) / steps[j]
             if self.data.step and not (FAST_JAC and f in self._step_inert):
                 rp = self.step_residual(thp, effp).ravel()
@@ -260,19 +265,26 @@ class GapProblem:
         return J
 
     def _exact_free_columns(self, J: np.ndarray, th: np.ndarray, eff: Effects, ic: np.ndarray,
-                            s: np.ndarray) -> bool:
-        """Fill the free runs' columns of the globals and initial conditions from the
-        compiled forward sensitivities (exact derivatives of the same RK4 map on the
-        sample grid, one pass instead of a simulation per column) when the model has no
-        dynamic effect on (the sensitivities do not model them); False, and nothing
-        filled, otherwise. The sensors' lag and scale are linear in the outputs, so
-        they act on the derivatives as on the outputs."""
+                            s: np.ndarray, steps: np.ndarray) -> frozenset[str]:
+        """Fill the free runs' columns of the globals, the effect fields and the initial
+        conditions from the compiled forward sensitivities (exact derivatives of the same
+        RK4 map on the sample grid, one pass instead of a simulation per column) when
+        the model has no effect with a history on (the sensitivities do not model
+        delays): returns the effect fields filled (all but a history effect's field,
+        differenced by the caller), or None and nothing filled.
+        The sensors' lag and scale act on the outputs after the simulation: linear in
+        them, they act on the derivatives as on the outputs, and their own columns are
+        differences of the sensed outputs of the one simulation."""
         p = self.prob
         ek = eff.kernel_array()
         if not sensitivities_supported(ek):
-            return False
+            return None
         p.eff = ek
-        _out, so = p.sens_pass(th, self.pk, p.x0s(ic, np.zeros(0)), kmax=1)
+        sens_fields = [k for k, f in enumerate(self.efields) if f in SENS_EFFECT_FIELDS]
+        codes = np.array(list(self.vary) + [effect_vary_code(self.efields[k]) for k in sens_fields], np.int64)
+        out, so = p.sens_pass(th, self.pk, p.x0s(ic, np.zeros(0)), kmax=1, vary=codes)
+        n_v = codes.size
+        self._sensor_columns(J, out, eff, s, steps)
         if eff.on_sensors:
             for r in range(self.nf):
                 a, b = p.offsets[r], p.offsets[r + 1]
@@ -285,10 +297,30 @@ class GapProblem:
         n, nfree = p.y.shape[0], p.y.size
         for j in range(self.n_g):
             J[:nfree, j] = -(so[:, :, j] * p.w).ravel()
+        for q, k in enumerate(sens_fields):
+            J[:nfree, self.n_g + k] = -(so[:, :, self.n_g + q] * p.w).ravel()
         for r in range(self.nf):
             a, b = p.offsets[r], p.offsets[r + 1]
             for k in range(4):
                 col = np.zeros((n, p.no))
-                col[a:b] = -so[a:b, :, self.n_g + k] * p.w[a:b]
+                col[a:b] = -so[a:b, :, n_v + k] * p.w[a:b]
                 J[:nfree, self.n_g + self.n_e + 4 * r + k] = col.ravel()
-        return True
+        return frozenset(f for f in self.efields if f in SENS_EFFECT_FIELDS or f in SENSOR_FIELDS)
+
+    def _sensor_columns(self, J: np.ndarray, out: np.ndarray, eff: Effects, s: np.ndarray,
+                        steps: np.ndarray) -> None:
+        """The free runs' columns of the sensor fields (lag, accelerometer scale):
+        forward differences of the sensed outputs ``out`` of one simulation."""
+        p = self.prob
+        for k, f in enumerate(self.efields):
+            if f not in SENSOR_FIELDS:
+                continue
+            j = self.n_g + k
+            effp = replace(eff, **{f: getattr(eff, f) + steps[j]})
+            d = np.empty_like(out)
+            for r in range(self.nf):
+                a, b = p.offsets[r], p.offsets[r + 1]
+                d[a:b] = (_sensed(effp, p.t_cat[a:b], out[a:b]) - _sensed(eff, p.t_cat[a:b], out[a:b])) / steps[j]
+            if self.n_s and np.any(s):
+                d = p.shift_outputs(d, s)
+            J[:p.y.size, j] = -(d * p.w).ravel()

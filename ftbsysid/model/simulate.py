@@ -11,11 +11,12 @@ the input ``cmu`` is linearly interpolated within a step (first-order hold: the 
 midpoint stages see the mean of the two grid values). Output row n is the state at
 t[n] and the accelerations and aerodynamic moments evaluated there.
 
-Fitters without effects can use :func:`simulate_sens_raw`: the same RK4 (bit-identical
-with one interval per step), optionally with steps of several intervals where the input
-is constant (cubic Hermite rows in between), and the forward sensitivities of the
-outputs to parameters and initial conditions, differentiated through the RK4 stages
-(so they are the limit of finite differences of the simulated outputs).
+Fitters can use :func:`simulate_sens_raw` (:mod:`ftbsysid.model.sensitivity`): the same
+RK4 (bit-identical with one interval per step), optionally, without effects, with steps
+of several intervals where the input is constant (cubic Hermite rows in between), and
+the forward sensitivities of the outputs to parameters, effect fields and initial
+conditions, differentiated through the RK4 stages (so they are the limit of finite
+differences of the simulated outputs).
 
 Mechanical stops: when |phi| reaches ``phi_limit`` or |gamma| reaches ``gamma_limit``
 after a step, the offending coordinate is clamped to the stop, both rates are set to
@@ -526,91 +527,3 @@ def state_derivative(
     aux = kernel.rhs_free(_theta(params), pk.phi, pk.gamma, pk.cmu, pk.coef, pk.k0, eff,
                            _x10(x), float(cmu), dx)
     return dx[:8].copy(), aux
-
-
-#: Entries of ``Effects.kernel_array()`` that switch a dynamic effect on (magnitudes);
-#: the others are shapes, irrelevant while their magnitude is zero.
-_EFFECT_MAGNITUDES = np.array([
-    kernel.E_COULOMB_ROLL, kernel.E_COULOMB_GAMMA, kernel.E_TUBING_K_ROLL, kernel.E_DI_A,
-    kernel.E_DK_G, kernel.E_TAU_C, kernel.E_T_D, kernel.E_BLOW_WN, kernel.E_DCPD, kernel.E_DDGD,
-    kernel.E_HYST_PHI, kernel.E_HYST_GAMMA, kernel.E_BEND_PHI, kernel.E_BEND_GAMMA,
-])
-
-
-def sensitivities_supported(eff: np.ndarray) -> bool:
-    """True when :func:`simulate_sens_raw` models ``eff`` (an ``Effects.kernel_array()``):
-    no dynamic effect switched on."""
-    return not np.any(np.asarray(eff)[_EFFECT_MAGNITUDES] != 0.0)
-
-
-def simulate_sens_raw(
-    theta: np.ndarray,
-    packed: PackedTables,
-    t_cat: np.ndarray,
-    cmu_cat: np.ndarray,
-    offsets: np.ndarray,
-    x0s: np.ndarray,
-    vary: np.ndarray,
-    cols: np.ndarray,
-    out: np.ndarray,
-    sout: np.ndarray,
-    stops: np.ndarray,
-    kmax: int = 1,
-    initial_conditions: bool = True,
-    mode_coef: np.ndarray | None = None,
-    cmu0: np.ndarray | None = None,
-) -> None:
-    """Free runs (no effects) with their forward sensitivities, in one compiled call.
-
-    The sensitivities are the exact derivatives of the discrete (RK4) solution, so
-    they agree with finite differences of :func:`simulate_many_raw` to the truncation
-    error of the differences, and replace them in Jacobians.
-
-    Parameters
-    ----------
-    theta : ndarray
-        (21,) packed parameters.
-    packed, t_cat, cmu_cat, offsets, x0s
-        As for :func:`simulate_many_raw` (one parameter vector).
-    vary : ndarray
-        int64 packed indices of the parameters to differentiate by (columns 0..n_g-1).
-    cols : ndarray
-        int64 output columns (``OUT_COLUMNS`` indices) whose sensitivities are wanted.
-    out : ndarray
-        (N_total, 12) outputs.
-    sout : ndarray
-        (N_total, len(cols), n_g + n_m + 4) (or n_g + n_m without initial conditions):
-        d out / d column; columns n_g..n_g+n_m-1 are the coefficients of the table
-        modes ``mode_coef``, the last four each run's own phi0, gamma0, phi_d0, gamma_d0
-        with the lags steady at the initial attitude (as :func:`initial_state`).
-    stops : ndarray
-        int64 (n_runs,) stop indices.
-    kmax : int
-        Longest RK4 step in grid intervals (1: the grid, as :func:`simulate_raw`; more:
-        see ``kernel.simulate_sens_into`` for where long steps are taken and how the
-        rows inside them are filled).
-    mode_coef : ndarray, optional
-        (n_m, *packed.coef.shape) packed node data of table modes on the table's axes
-        (``StaticTables.packed().coef`` of each) [N m]: the table of the simulation is
-        ``packed`` plus z_k times mode k, and its columns are d / d z_k at z = the
-        current one (a mode is linear in its coefficient). None: no mode columns.
-    cmu0 : ndarray, optional
-        (n_runs,) blowing at which each run's lags start steady [-]; None: the first
-        sample's.
-    """
-    if mode_coef is None:
-        mode_coef = np.zeros((0, *np.shape(packed.coef)))
-    if cmu0 is None:
-        cmu0 = np.asarray(cmu_cat, float)[np.asarray(offsets)[:-1]]
-    mode_coef = np.ascontiguousarray(mode_coef, dtype=float)
-    cmu0 = np.ascontiguousarray(cmu0, dtype=float)
-    n_ic = 4 if initial_conditions else 0
-
-    def piece(r: int) -> Any:
-        a, b = offsets[r], offsets[r + 1]
-        return lambda: kernel.simulate_sens_batch(theta, packed.phi, packed.gamma, packed.cmu, packed.coef,
-                                                  packed.k0, t_cat[a:b], cmu_cat[a:b], offsets[r:r + 2] - a,
-                                                  x0s[r:r + 1], int(kmax), vary, n_ic, cols, out[a:b], sout[a:b],
-                                                  stops[r:r + 1], mode_coef, cmu0[r:r + 1])
-
-    run_pieces([piece(r) for r in run_order(offsets)], t_cat.shape[0])

@@ -11,7 +11,7 @@ import pytest
 
 from ftbsysid.model import PACKED_NAMES, PAPER_TABLE1, StaticTables, initial_state, pack_params
 from ftbsysid.model.effects import NO_EFFECTS_ARRAY
-from ftbsysid.model.simulate import simulate_sens_raw
+from ftbsysid.model.sensitivity import simulate_sens_raw
 
 H = 1e-3
 

@@ -1,6 +1,6 @@
-"""The gap refits' Jacobian: the free runs' columns of the globals and the initial
-conditions from the compiled forward sensitivities where the model has no effect on,
-differences where it has one."""
+"""The gap refits' Jacobian: the free runs' columns of the globals, the effect fields and
+the initial conditions from the compiled forward sensitivities unless an effect with a
+history (a delay) is on, differences where it is."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import pytest
 import ftbsysid
 from ftbsysid.datasets import load_truth
 from ftbsysid.gap.data import gap_data
+from ftbsysid.gap.problem import GapProblem
 from ftbsysid.gap.refit import RefitResult, linearisation
 from ftbsysid.model.params import pack_params
 
@@ -28,32 +29,72 @@ def _problem(inputs, effect_values=None):
     return linearisation(data, tables, fit, effect_values)
 
 
-@pytest.mark.parametrize("sensors", [None, {"accel_scale": 0.02, "sensor_lag": 0.003}])
-def test_exact_columns_match_central_differences(null_inputs, sensors):
-    prob, x, steps = _problem(null_inputs, sensors)
+#: Effects whose fields get exact (or, for the sensors, one-simulation) columns, with
+#: values that move the null campaign's runs.
+EXACT_CASES = [
+    (None, None),
+    ("sensor_lag", {"sensor_lag": 0.003}),
+    ("accel_scale", {"accel_scale": 0.02}),
+    ("coulomb_friction_gamma", {"coulomb_gamma": 0.004}),
+    ("aero_hysteresis", {"hysteresis_phi": 0.5, "hysteresis_gamma": 0.5}),
+    ("cancellation_gravity", {"dk_G": 0.01}),
+    ("cancellation_inertia", {"dI_A": 1e-3}),
+]
+
+
+def _effect_problem(inputs, effect, values):
+    """The base problem's globals, initial conditions and clock offsets, with the effect's
+    fields varied at ``values`` (steps 1e-6 of each value: its forward difference then
+    as accurate as the central differences it is checked against)."""
+    data, tables, th = inputs
+    base, x0, steps0 = _problem(inputs)
+    prob = GapProblem(data, tables, th, effect, base.vary_names, effect_values=values)
+    ev = [values[f] for f in prob.efields] if values else []
+    x = np.concatenate([x0[:base.n_g], ev, x0[base.n_g:]])
+    steps = np.concatenate([steps0[:base.n_g], [1e-6 * abs(v) for v in ev], steps0[base.n_g:]])
+    return prob, x, steps
+
+
+@pytest.mark.parametrize("effect, values", EXACT_CASES)
+def test_exact_columns_match_central_differences(null_inputs, effect, values):
+    """Some globals, every effect field and the first run's initial conditions against
+    central differences of the residual with a step small enough for the discrete map's
+    curvature not to matter (exact columns agree to ~1e-7 relative; a missing term of an
+    effect's derivative is wrong by order 1)."""
+    prob, x, steps = _effect_problem(null_inputs, effect, values)
     th, eff, ic = prob.split(x)
     J = np.zeros((prob.prob.y.size, prob.n_x))
-    assert prob._exact_free_columns(J, th, eff, ic, prob.shifts(x))
+    filled = prob._exact_free_columns(J, th, eff, ic, prob.shifts(x), steps)
+    assert filled == frozenset(prob.efields)
     r0 = prob.residual(x)
     J = prob.jac(x, steps, r0)
     nfree = prob.prob.y.size
-    # some globals and the first run's initial conditions, against central differences
-    # with a step small enough for the discrete map's curvature not to matter
-    for j in list(range(0, prob.n_g, 3)) + [prob.n_g + k for k in range(4)]:
+    cols = list(range(0, prob.n_g, 3)) + [prob.n_g + k for k in range(prob.n_e)]
+    for j in cols + [prob.n_g + prob.n_e + k for k in range(4)]:
         h = 1e-3 * steps[j]
         xp, xm = x.copy(), x.copy()
         xp[j] += h
         xm[j] -= h
         c = (prob.residual(xp) - prob.residual(xm))[:nfree] / (2 * h)
+        assert np.linalg.norm(c) > 0 or j < prob.n_g, j  # the fields do move the runs
         assert np.linalg.norm(J[:nfree, j] - c) <= 1e-4 * np.linalg.norm(c), j
     # a run's initial conditions touch only its own samples
     a = prob.prob.offsets[1] * prob.prob.no
-    assert not np.any(J[a:nfree, prob.n_g])
+    assert not np.any(J[a:nfree, prob.n_g + prob.n_e])
 
 
-def test_dynamic_effect_falls_back_to_differences(null_inputs):
-    prob, x, steps = _problem(null_inputs, {"coulomb_gamma": 0.004})
+def test_effect_with_a_history_falls_back_to_differences(null_inputs):
+    """A cancellation delay switched on: no exact column (the sensitivities do not model
+    delays). At zero the other columns are exact and the delay's own column is still
+    differenced, not left empty."""
+    prob, x, steps = _effect_problem(null_inputs, "cancellation_delay", {"tau_c": 0.002})
     th, eff, ic = prob.split(x)
     J = np.zeros((prob.prob.y.size, prob.n_x))
-    assert not prob._exact_free_columns(J, th, eff, ic, prob.shifts(x))
+    assert prob._exact_free_columns(J, th, eff, ic, prob.shifts(x), steps) is None
     assert not np.any(J)
+    x[prob.n_g] = 0.0
+    th, eff, ic = prob.split(x)
+    assert prob._exact_free_columns(J, th, eff, ic, prob.shifts(x), steps) == frozenset()
+    steps[prob.n_g] = 1e-4
+    J = prob.jac(x, steps, prob.residual(x))
+    assert np.linalg.norm(J[:prob.prob.y.size, prob.n_g]) > 0

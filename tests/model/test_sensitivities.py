@@ -23,7 +23,7 @@ from ftbsysid.model import (
     simulate_many_raw,
 )
 from ftbsysid.model.effects import NO_EFFECTS_ARRAY, Effects
-from ftbsysid.model.simulate import sensitivities_supported, simulate_sens_raw
+from ftbsysid.model.sensitivity import sensitivities_supported, simulate_sens_raw
 
 H = 1e-3
 #: every parameter the sensitivities know (all but I_A, k_G, k_T, cancelled by the motor,
@@ -244,5 +244,5 @@ def test_long_steps_only_where_the_input_is_constant(tables, case) -> None:
 
 def test_supported_effects() -> None:
     assert sensitivities_supported(NO_EFFECTS_ARRAY)
-    assert not sensitivities_supported(Effects(coulomb_roll=1e-3).kernel_array())
+    assert sensitivities_supported(Effects(coulomb_roll=1e-3).kernel_array())  # no history
     assert not sensitivities_supported(Effects(tau_c=0.01).kernel_array())

@@ -14,7 +14,8 @@ import pytest
 from ftbsysid.model import PACKED_NAMES, PAPER_TABLE1, StaticTables, concat_runs, initial_state, pack_params
 from ftbsysid.model import threads
 from ftbsysid.model.effects import NO_EFFECTS_ARRAY
-from ftbsysid.model.simulate import simulate_many_raw, simulate_sens_raw
+from ftbsysid.model.sensitivity import simulate_sens_raw
+from ftbsysid.model.simulate import simulate_many_raw
 
 H = 1e-3
 VARY = np.array([PACKED_NAMES.index(k) for k in ("C_pd", "D_gd", "tau_phi", "tau_gamma")], np.int64)

@@ -10,7 +10,7 @@ Without dynamic effects (the normal case) the model is RK4 with steps of up to
 ``KMAX`` sample intervals where the input is constant (outputs in between by cubic
 Hermite interpolation), and the Jacobian of the globals, of the table modes and of
 every run's initial conditions comes from the forward sensitivities integrated in the
-same compiled pass (:func:`ftbsysid.model.simulate.simulate_sens_raw`: exact
+same compiled pass (:func:`ftbsysid.model.sensitivity.simulate_sens_raw`: exact
 derivatives of the discrete solution; a mode is linear in its coefficient, so its
 column is a variational equation forced by the mode's moments). With effects (gap
 diagnosis) the model is RK4 on the sample grid and the Jacobian finite differences in
@@ -27,12 +27,8 @@ import numpy as np
 
 from ftbsysid.fits.free.data import OUTPUT_COLUMNS, SUSPENSION_OUTPUTS, FreeRunData
 from ftbsysid.model import StaticTables, kernel
-from ftbsysid.model.simulate import (
-    sensitivities_supported,
-    simulate_many_raw,
-    simulate_raw,
-    simulate_sens_raw,
-)
+from ftbsysid.model.sensitivity import dynamic_effects_off, simulate_sens_raw
+from ftbsysid.model.simulate import simulate_many_raw, simulate_raw
 from ftbsysid.model.tables import PackedTables, cmu_levels_read
 
 #: Nuisance parameters per run: phi0, gamma0, phi_d0, gamma_d0.
@@ -297,9 +293,9 @@ class OutputErrorProblem:
         return out[:, self.cols]
 
     def analytic(self) -> bool:
-        """Whether the Jacobian comes from the forward sensitivities (no dynamic effect
-        in the model) rather than from finite differences."""
-        return sensitivities_supported(self.eff)
+        """Whether the model has no dynamic effect on, so that its Jacobian comes from
+        the forward sensitivities and its RK4 may take long steps (``step_intervals``)."""
+        return dynamic_effects_off(self.eff)
 
     def step_intervals(self, th: np.ndarray) -> int:
         """RK4 step of the fit's model in sample intervals for parameters ``th``: at most
@@ -323,21 +319,23 @@ class OutputErrorProblem:
         return int(max(1, min(self.kmax, math.floor(hmax / self._h + 1e-9))))
 
     def sens_pass(self, th: np.ndarray, pk: PackedTables, x0s: np.ndarray, sens: bool = True,
-                   kmax: int | None = None, modes: Sequence[int] = ()) -> tuple[np.ndarray, np.ndarray]:
-        """One compiled pass over all runs: outputs (N_total, no) and, with ``sens``, their
-        derivatives (N_total, no, n_g + len(modes) + 4) by the globals, the coefficients
-        of the table modes ``modes`` and each run's own initial conditions
-        (:func:`ftbsysid.model.simulate.simulate_sens_raw`); without ``sens`` only the
+                   kmax: int | None = None, modes: Sequence[int] = (),
+                   vary: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """One compiled pass over all runs, with the problem's effects: outputs (N_total,
+        no) and, with ``sens``, their derivatives (N_total, no, n_v + len(modes) + 4) by
+        the globals (or the ``vary`` codes given: globals and effect fields), the
+        coefficients of the table modes ``modes`` and each run's own initial conditions
+        (:func:`ftbsysid.model.sensitivity.simulate_sens_raw`); without ``sens`` only the
         modes' columns (none by default)."""
         n = self.t_cat.size
         out = np.empty((n, kernel.N_OUT))
-        vary = self._vary if sens else self._vary[:0]
+        vary = (self._vary if vary is None else np.asarray(vary, np.int64)) if sens else self._vary[:0]
         mc = self._mode_stack(modes) if len(modes) else None
         sout = np.empty((n, self.no, vary.size + len(modes) + (N_NUISANCE if sens else 0)))
         stops = np.empty(self.n_runs, np.int64)
         simulate_sens_raw(th, pk, self.t_cat, self.c_cat, self.offsets, np.ascontiguousarray(x0s), vary,
                           self._cols, out, sout, stops, kmax=self.step_intervals(th) if kmax is None else kmax,
-                          initial_conditions=sens, mode_coef=mc, cmu0=self._cmu0)
+                          initial_conditions=sens, mode_coef=mc, cmu0=self._cmu0, effects=self.eff)
         if sens or len(modes):
             self.nsens += 1
         else:

@@ -21,7 +21,7 @@ from .layout import (
     E_TAU_C, E_TUBING_K_ROLL, E_TUBING_PHI_T, E_T_D, MODE_FREE, MODE_PRESCRIBED,
     MODE_STOPPED, N_EFFECTS, N_OUT, N_PARAMS, N_STATE, P_C_F, P_C_GD, P_C_PD, P_C_PDD,
     P_D_F, P_D_GD, P_D_GDD, P_D_PD, P_GAMMA_LIMIT, P_I_A, P_I_MX, P_I_MXZ, P_I_MY, P_I_MZ,
-    P_K_G, P_K_T, P_PHI_LIMIT, P_TAU_GAMMA, P_TAU_L, P_TAU_N, P_TAU_PHI,
+    P_K_G, P_K_T, P_PHI_LIMIT, P_TAU_GAMMA, P_TAU_L, P_TAU_N, P_TAU_PHI, V_EFFECT,
 )
 from .interp import (
     cmu_weights, eval_points, eval_table, hermite_basis, hermite_patch, hermite_patch3,
@@ -46,7 +46,7 @@ __all__ = [
     "N_OUT", "N_PARAMS", "N_STATE", "P_C_F", "P_C_GD", "P_C_PD", "P_C_PDD", "P_D_F",
     "P_D_GD", "P_D_GDD", "P_D_PD", "P_GAMMA_LIMIT", "P_I_A", "P_I_MX", "P_I_MXZ", "P_I_MY",
     "P_I_MZ", "P_K_G", "P_K_T", "P_PHI_LIMIT", "P_TAU_GAMMA", "P_TAU_L", "P_TAU_N",
-    "P_TAU_PHI", "cmu_weights", "eval_points", "eval_table", "hermite_basis",
+    "P_TAU_PHI", "V_EFFECT", "cmu_weights", "eval_points", "eval_table", "hermite_basis",
     "hermite_patch", "hermite_patch3", "mode_values", "table_grad", "at_stop", "attitude", "input_at",
     "rhs", "rhs_free", "history_at", "rk4_update", "simulate_batch",
     "simulate_into", "stage_point", "store_row", "clamp_sens", "hermite_weights",

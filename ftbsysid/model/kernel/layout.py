@@ -9,6 +9,9 @@ order (``simulate.py`` checks the two agree at import).
 Effects vector ``eff`` (``effects.N_KERNEL_EFFECTS``): indices ``E_*``, the
 dynamics-side fields of ``Effects.kernel_array()``.
 
+Sensitivity columns ``vary`` (``kernel.simulate_sens_batch``): packed parameter
+indices, or ``V_EFFECT + E_*`` for an effect field.
+
 Internal state ``x`` (``N_STATE``): phi, gamma, phi_d, gamma_d, lambda1, lambda2, zeta1,
 zeta2, zeta1_d, zeta2_d; the last two are used only by the second-order blowing effect.
 
@@ -80,3 +83,7 @@ E_HYST_V = _e.I_HYST_VSCALE
 E_BEND_PHI = _e.I_BEND_PHI
 E_BEND_GAMMA = _e.I_BEND_GAMMA
 N_EFFECTS = _e.N_KERNEL_EFFECTS
+
+#: A sensitivity column of the kernel array's effect field e is ``vary`` code
+#: ``V_EFFECT + e`` (codes below it are packed parameter indices).
+V_EFFECT = 64

@@ -1,12 +1,15 @@
 """Forward sensitivities and long RK4 steps of the free motion, compiled.
 
-``simulate_sens_into`` integrates the same model as ``simulate_into`` (no effects) and,
-optionally, the derivatives of its discrete solution with respect to chosen parameters
-and to the initial attitude and rates. The derivatives are those of the RK4 map itself
-(each stage differentiated: dk = F_x(x_s) S_s + F_p(x_s) with S_s the sensitivity at the
-stage point), so they equal the limit of finite differences of the simulated outputs,
-not just the sensitivities of the exact solution. Sensitivity columns ``S`` (8, nc) are
-d x[0..7] / d column. Array layout: :mod:`ftbsysid.model.kernel.layout`.
+``simulate_sens_into`` integrates the same model as ``simulate_into`` and, optionally,
+the derivatives of its discrete solution with respect to chosen parameters, effect
+fields and the initial attitude and rates. The effects it models are those without a
+history: friction, tubing, the cancellation's inertia and gravity residuals, the
+blowing-dependent damping, the hysteresis of the lags and the static bends (not the
+delays or the second-order blowing: ``model.sensitivity.sensitivities_supported``).
+The derivatives are those of the RK4 map itself (each stage differentiated: dk =
+F_x(x_s) S_s + F_p(x_s) with S_s the sensitivity at the stage point), so they equal
+the limit of finite differences of the simulated outputs, not just the sensitivities
+of the exact solution. Sensitivity columns ``S`` (8, nc) are d x[0..7] / d column. Array layout: :mod:`ftbsysid.model.kernel.layout`.
 """
 
 from __future__ import annotations
@@ -19,9 +22,22 @@ from numba import njit
 from .integrate import rk4_update, stage_point, store_row
 from .interp import eval_table, mode_values, table_grad
 from .layout import (
+    E_BEND_GAMMA,
+    E_BEND_PHI,
+    E_COULOMB_GAMMA,
+    E_COULOMB_ROLL,
+    E_COULOMB_VSCALE,
+    E_DCPD,
+    E_DDGD,
+    E_DI_A,
+    E_DK_G,
+    E_HYST_GAMMA,
+    E_HYST_PHI,
+    E_HYST_V,
+    E_TUBING_K_ROLL,
+    E_TUBING_PHI_T,
     MODE_FREE,
     MODE_STOPPED,
-    N_EFFECTS,
     N_STATE,
     P_C_F,
     P_C_GD,
@@ -41,29 +57,37 @@ from .layout import (
     P_TAU_L,
     P_TAU_N,
     P_TAU_PHI,
+    V_EFFECT,
 )
-from .rhs import at_stop, rhs
+from .rhs import _lag_time, at_stop, rhs
 
 # ------------------------------------------------------- derivative of one stage
 
 
 @njit(cache=True, inline="always")
-def _needs_lag_values(vary, n_g):
-    """Whether a lag time constant is varied (its direct term needs the table values)."""
+def _needs_lag_values(vary, n_g, eff):
+    """Whether the stage needs the lags' inputs (M^AS - lambda, F - zeta): a lag time
+    constant or a hysteresis field is varied, or a hysteresis is on (its rate partial)."""
+    if eff[E_HYST_PHI] != 0.0 or eff[E_HYST_GAMMA] != 0.0:
+        return True
     for j in range(n_g):
-        if vary[j] == P_TAU_PHI or vary[j] == P_TAU_GAMMA or vary[j] == P_TAU_L or vary[j] == P_TAU_N:
+        v = vary[j]
+        if v == P_TAU_PHI or v == P_TAU_GAMMA or v == P_TAU_L or v == P_TAU_N:
+            return True
+        if v == V_EFFECT + E_HYST_PHI or v == V_EFFECT + E_HYST_GAMMA:
             return True
     return False
 
 
 @njit(cache=True, inline="always")
-def _motion_partials(th, phi, pd, gd):
-    """The 2 x 2 system of the accelerations at one stage and its state partials.
+def _motion_partials(th, eff, phi, gam, pd, gd, acmu):
+    """The 2 x 2 system of the accelerations at one stage and its state partials, with
+    the switched-on effects' terms (``rhs._motion_terms`` and ``_free_accelerations``).
 
     Returns (s, c, sc, a11, a12, a22, det, r1_phi, r2_phi, r1_pd, r1_gd, r2_pd, r2_gd,
-    a12_phi, a22_phi): sin and cos of phi and their product, the matrix entries and
-    determinant, and the partial derivatives of the right-hand sides r1, r2 and of the
-    matrix entries with respect to the states.
+    a12_phi, a22_phi, r2_gam): sin and cos of phi and their product, the matrix entries
+    and determinant, and the partial derivatives of the right-hand sides r1, r2 and of
+    the matrix entries with respect to the states.
     """
     imx = th[P_I_MX]
     imy = th[P_I_MY]
@@ -75,26 +99,38 @@ def _motion_partials(th, phi, pd, gd):
     c2s2 = c * c - s * s
     a11 = imx - th[P_C_PDD]
     a12 = c * imxz
-    a22 = imy * s * s + imz * c * c - th[P_D_GDD]
+    a22 = imy * s * s + imz * c * c - th[P_D_GDD] + eff[E_DI_A]
     det = a11 * a22 - a12 * a12
     r1_phi = -c2s2 * (imz - imy) * gd * gd
     r2_phi = -2.0 * c2s2 * (imy - imz) * pd * gd + pd * pd * c * imxz
-    r1_pd = th[P_C_PD] - th[P_C_F]
+    r1_pd = th[P_C_PD] + eff[E_DCPD] * acmu - th[P_C_F]
     r1_gd = th[P_C_GD] - 2.0 * sc * (imz - imy) * gd
     r2_pd = th[P_D_PD] - 2.0 * sc * (imy - imz) * gd + 2.0 * pd * s * imxz
-    r2_gd = th[P_D_GD] - th[P_D_F] - 2.0 * sc * (imy - imz) * pd
+    r2_gd = th[P_D_GD] + eff[E_DDGD] * acmu - th[P_D_F] - 2.0 * sc * (imy - imz) * pd
+    r2_gam = 0.0
+    if eff[E_COULOMB_ROLL] != 0.0:
+        tv = math.tanh(pd / eff[E_COULOMB_VSCALE])
+        r1_pd -= eff[E_COULOMB_ROLL] * (1.0 - tv * tv) / eff[E_COULOMB_VSCALE]
+    if eff[E_COULOMB_GAMMA] != 0.0:
+        tv = math.tanh(gd / eff[E_COULOMB_VSCALE])
+        r2_gd -= eff[E_COULOMB_GAMMA] * (1.0 - tv * tv) / eff[E_COULOMB_VSCALE]
+    if eff[E_TUBING_K_ROLL] != 0.0 and abs(phi) - eff[E_TUBING_PHI_T] > 0.0:
+        r1_phi -= eff[E_TUBING_K_ROLL]
+    if eff[E_DK_G] != 0.0:
+        r2_gam = -eff[E_DK_G] * math.cos(gam)
     a12_phi = -s * imxz
     a22_phi = 2.0 * sc * (imy - imz)
     return (s, c, sc, a11, a12, a22, det, r1_phi, r2_phi, r1_pd, r1_gd, r2_pd, r2_gd,
-            a12_phi, a22_phi)
+            a12_phi, a22_phi, r2_gam)
 
 
 @njit(cache=True, inline="always")
-def _lag_sens(pi, dphi, dgam, dl1, dl2, dz1, dz2, tgv, taus, lag_in):
+def _lag_sens(pi, dphi, dgam, dl1, dl2, dz1, dz2, tgv, taus, tau0, lag_in):
     """Rows 4 to 7 of a dS column: the four lags along (dphi, dgam, dl1 .. dz2), with the
     direct term of a varied time constant (``pi`` its packed index, -1 for none).
-    ``tgv`` is the table gradient ``tg`` row by row, ``taus`` the four time constants,
-    ``lag_in`` the four lag inputs minus states (M^AS - lambda, F - zeta)."""
+    ``tgv`` is the table gradient ``tg`` row by row, ``taus`` the four time constants
+    in force (the hysteresis lengthens the first two), ``tau0`` the parameters tau_phi
+    and tau_gamma, ``lag_in`` the four lag inputs minus states (M^AS - lambda, F - zeta)."""
     g00, g01, g10, g11, g20, g21, g30, g31 = tgv
     tphi, tgam, tl, tn = taus
     e4 = (g00 * dphi + g01 * dgam - dl1) / tphi
@@ -102,9 +138,9 @@ def _lag_sens(pi, dphi, dgam, dl1, dl2, dz1, dz2, tgv, taus, lag_in):
     e6 = (g20 * dphi + g21 * dgam - dz1) / tl
     e7 = (g30 * dphi + g31 * dgam - dz2) / tn
     if pi == P_TAU_PHI:
-        e4 -= lag_in[0] / (tphi * tphi)
+        e4 -= lag_in[0] / (tphi * tau0[0])
     elif pi == P_TAU_GAMMA:
-        e5 -= lag_in[1] / (tgam * tgam)
+        e5 -= lag_in[1] / (tgam * tau0[1])
     elif pi == P_TAU_L:
         e6 -= lag_in[2] / (tl * tl)
     elif pi == P_TAU_N:
@@ -113,13 +149,63 @@ def _lag_sens(pi, dphi, dgam, dl1, dl2, dz1, dz2, tgv, taus, lag_in):
 
 
 @njit(cache=True, inline="always")
-def _direct_terms(pi, pd, gd, pdd, gdd, pt):
-    """Direct derivatives by parameter ``pi`` of (r1, r2, a11, a12, a22) and of the
-    moments M_phi_A, M_gamma_A (dm1, dm2); zeros for any other index. I_A, k_G and k_T
-    cancel (no delay) and the stop angles act only through the stop."""
+def _effect_lag_terms(pi, eff, pd, gd, taus, tau0, lag_in, bends):
+    """Direct terms of an effect field ``pi`` (a ``V_EFFECT`` code) in rows 4 and 5:
+    the hysteresis factors and the static bends; zeros for any other column."""
+    tphi, tgam = taus[0], taus[1]
+    if pi == V_EFFECT + E_HYST_PHI:
+        return -lag_in[0] / (tphi * tphi) * tau0[0] * 0.5 * (1.0 - math.tanh(pd / eff[E_HYST_V])), 0.0
+    if pi == V_EFFECT + E_HYST_GAMMA:
+        return 0.0, -lag_in[1] / (tgam * tgam) * tau0[1] * 0.5 * (1.0 - math.tanh(gd / eff[E_HYST_V]))
+    if pi == V_EFFECT + E_BEND_PHI:
+        return bends[0] * abs(bends[0]) / tphi, 0.0
+    if pi == V_EFFECT + E_BEND_GAMMA:
+        return 0.0, bends[1] * abs(bends[1]) / tgam
+    return 0.0, 0.0
+
+
+@njit(cache=True, inline="always")
+def _hysteresis_rates(th, eff, pd, gd):
+    """d tau_phi_eff / d phi_d and d tau_gamma_eff / d gamma_d of the hysteresis (zeros
+    when off)."""
+    hp = hg = 0.0
+    if eff[E_HYST_PHI] != 0.0:
+        tv = math.tanh(pd / eff[E_HYST_V])
+        hp = -th[P_TAU_PHI] * eff[E_HYST_PHI] * 0.5 * (1.0 - tv * tv) / eff[E_HYST_V]
+    if eff[E_HYST_GAMMA] != 0.0:
+        tv = math.tanh(gd / eff[E_HYST_V])
+        hg = -th[P_TAU_GAMMA] * eff[E_HYST_GAMMA] * 0.5 * (1.0 - tv * tv) / eff[E_HYST_V]
+    return hp, hg
+
+
+@njit(cache=True, inline="always")
+def _direct_terms(pi, pd, gd, pdd, gdd, pt, eff, phi, gam, acmu):
+    """Direct derivatives by parameter or effect field ``pi`` of (r1, r2, a11, a12, a22)
+    and of the moments M_phi_A, M_gamma_A (dm1, dm2); zeros for any other index. I_A,
+    k_G and k_T cancel (no delay) and the stop angles act only through the stop."""
     s, c, sc = pt[0], pt[1], pt[2]
     dr1 = dr2 = da11 = da12 = da22 = dm1 = dm2 = 0.0
-    if pi == P_C_PD:
+    if pi >= V_EFFECT:
+        e = pi - V_EFFECT
+        if e == E_COULOMB_ROLL:
+            dr1 = -math.tanh(pd / eff[E_COULOMB_VSCALE])
+        elif e == E_COULOMB_GAMMA:
+            dr2 = -math.tanh(gd / eff[E_COULOMB_VSCALE])
+        elif e == E_TUBING_K_ROLL:
+            ex = abs(phi) - eff[E_TUBING_PHI_T]
+            if ex > 0.0:
+                dr1 = -ex * math.copysign(1.0, phi)
+        elif e == E_DI_A:
+            da22 = 1.0
+        elif e == E_DK_G:
+            dr2 = -math.sin(gam)
+        elif e == E_DCPD:
+            dr1 = acmu * pd
+            dm1 = acmu * pd
+        elif e == E_DDGD:
+            dr2 = acmu * gd
+            dm2 = acmu * gd
+    elif pi == P_C_PD:
         dr1 = pd
         dm1 = pd
     elif pi == P_C_GD:
@@ -158,13 +244,13 @@ def _direct_terms(pi, pd, gd, pdd, gdd, pt):
 
 
 @njit(cache=True, inline="always")
-def _accel_sens(pt, dphi, dpd, dgd, dl1, dl2, dz1, dz2, pdd, gdd, dr1, dr2, da11, da12, da22):
+def _accel_sens(pt, dphi, dgam, dpd, dgd, dl1, dl2, dz1, dz2, pdd, gdd, dr1, dr2, da11, da12, da22):
     """Derivatives (dphi_dd, dgamma_dd) along one column: the 2 x 2 system differentiated,
     the direct terms (dr1 .. da22) plus the state partials times the column."""
     (_, _, _, a11, a12, a22, det, r1_phi, r2_phi, r1_pd, r1_gd, r2_pd, r2_gd,
-     a12_phi, a22_phi) = pt
+     a12_phi, a22_phi, r2_gam) = pt
     dr1 += dl1 + dz1 + r1_phi * dphi + r1_pd * dpd + r1_gd * dgd
-    dr2 += dl2 + dz2 + r2_phi * dphi + r2_pd * dpd + r2_gd * dgd
+    dr2 += dl2 + dz2 + r2_phi * dphi + r2_gam * dgam + r2_pd * dpd + r2_gd * dgd
     da12 += a12_phi * dphi
     da22 += a22_phi * dphi
     q1 = dr1 - (da11 * pdd + da12 * gdd)
@@ -184,30 +270,42 @@ def _moment_sens(dmp, dpd, dgd, dl1, dl2, dz1, dz2, dpdd, dgdd, dm1, dm2):
 
 
 @njit(cache=True)
-def sens_stage(th, pax, gax, cax, coef, k0, x, cmu, mode, S, vary, n_g, aux, dS, daux, want_aux, tg,
+def sens_stage(th, pax, gax, cax, coef, k0, eff, x, cmu, mode, S, vary, n_g, aux, dS, daux, want_aux, tg,
                mcoef, mv):
     """Derivative of the state derivative along the sensitivity columns ``S`` (8, nc):
-    dS = F_x S + F_p (the F_p part only in the first ``n_g`` columns, parameter
-    ``vary[j]`` for column j). ``aux`` holds phi_dd, gamma_dd of the same stage from
-    :func:`rhs`. With ``want_aux`` also daux (4, nc): d(phi_dd, gamma_dd, M_phi_A,
-    M_gamma_A). Columns n_g .. n_g + n_m - 1 are the table modes ``mcoef`` (n_m, ...):
-    a mode enters only through the lags' inputs, so its direct term is its moments at
-    the stage point over the lag times. Free or stopped mode, no effects; ``tg`` (4, 2)
-    and ``mv`` (n_m, 4) are workspace."""
+    dS = F_x S + F_p (the F_p part only in the first ``n_g`` columns, parameter or
+    effect field ``vary[j]`` for column j). ``aux`` holds phi_dd, gamma_dd of the same
+    stage from :func:`rhs`. With ``want_aux`` also daux (4, nc): d(phi_dd, gamma_dd,
+    M_phi_A, M_gamma_A). Columns n_g .. n_g + n_m - 1 are the table modes ``mcoef``
+    (n_m, ...): a mode enters only through the lags' inputs, so its direct term is its
+    moments at the stage point over the lag times. Free or stopped mode, the effects
+    ``eff`` without a history; ``tg`` (4, 2) and ``mv`` (n_m, 4) are workspace."""
     free = mode == MODE_FREE
     pd = x[2] if free else 0.0
     gd = x[3] if free else 0.0
+    acmu = abs(cmu)
     table_grad(pax, gax, cax, coef, k0, x[0], x[1], cmu, tg)
+    # the static bends beyond the table's axes (rhs._bend): excess angles and slopes
+    ep = x[0] - min(max(x[0], pax[0]), pax[pax.shape[0] - 1])
+    eg = x[1] - min(max(x[1], gax[0]), gax[gax.shape[0] - 1])
     mas1 = mas2 = f1 = f2 = 0.0
-    if _needs_lag_values(vary, n_g):
+    if _needs_lag_values(vary, n_g, eff):
         mas1, mas2, f1, f2 = eval_table(pax, gax, cax, coef, k0, x[0], x[1], cmu)
-    tgv = (tg[0, 0], tg[0, 1], tg[1, 0], tg[1, 1], tg[2, 0], tg[2, 1], tg[3, 0], tg[3, 1])
-    taus = (th[P_TAU_PHI], th[P_TAU_GAMMA], th[P_TAU_L], th[P_TAU_N])
+        mas1 += eff[E_BEND_PHI] * ep * abs(ep)
+        mas2 += eff[E_BEND_GAMMA] * eg * abs(eg)
+    tgv = (tg[0, 0] + 2.0 * eff[E_BEND_PHI] * abs(ep), tg[0, 1], tg[1, 0],
+           tg[1, 1] + 2.0 * eff[E_BEND_GAMMA] * abs(eg), tg[2, 0], tg[2, 1], tg[3, 0], tg[3, 1])
+    tau0 = (th[P_TAU_PHI], th[P_TAU_GAMMA])
+    taus = (_lag_time(th[P_TAU_PHI], eff[E_HYST_PHI], pd, eff[E_HYST_V]),
+            _lag_time(th[P_TAU_GAMMA], eff[E_HYST_GAMMA], gd, eff[E_HYST_V]), th[P_TAU_L], th[P_TAU_N])
+    hp, hg = _hysteresis_rates(th, eff, pd, gd)
     lag_in = (mas1 - x[4], mas2 - x[5], f1 - x[6], f2 - x[7])
-    dmp = (th[P_C_PD], th[P_C_GD], th[P_C_PDD], th[P_D_PD], th[P_D_GD], th[P_D_GDD])
+    bends = (ep, eg)
+    dmp = (th[P_C_PD] + eff[E_DCPD] * acmu, th[P_C_GD], th[P_C_PDD], th[P_D_PD],
+           th[P_D_GD] + eff[E_DDGD] * acmu, th[P_D_GDD])
     pdd = aux[0]
     gdd = aux[1]
-    pt = _motion_partials(th, x[0], pd, gd)
+    pt = _motion_partials(th, eff, x[0], x[1], pd, gd, acmu)
     n_m = mcoef.shape[0]
     if n_m:
         mode_values(pax, gax, cax, mcoef, k0, x[0], x[1], cmu, mv)
@@ -216,15 +314,23 @@ def sens_stage(th, pax, gax, cax, coef, k0, x, cmu, mode, S, vary, n_g, aux, dS,
         dl1, dl2, dz1, dz2 = S[4, j], S[5, j], S[6, j], S[7, j]
         pi = vary[j] if j < n_g else -1
         dS[4, j], dS[5, j], dS[6, j], dS[7, j] = _lag_sens(pi, dphi, dgam, dl1, dl2, dz1, dz2,
-                                                           tgv, taus, lag_in)
+                                                           tgv, taus, tau0, lag_in)
+        if pi >= V_EFFECT:
+            e4, e5 = _effect_lag_terms(pi, eff, pd, gd, taus, tau0, lag_in, bends)
+            dS[4, j] += e4
+            dS[5, j] += e5
+        if free and hp != 0.0:
+            dS[4, j] -= lag_in[0] / (taus[0] * taus[0]) * hp * dpd
+        if free and hg != 0.0:
+            dS[5, j] -= lag_in[1] / (taus[1] * taus[1]) * hg * dgd
         if j >= n_g and j < n_g + n_m:
             dS[4, j] += mv[j - n_g, 0] / taus[0]
             dS[5, j] += mv[j - n_g, 1] / taus[1]
             dS[6, j] += mv[j - n_g, 2] / taus[2]
             dS[7, j] += mv[j - n_g, 3] / taus[3]
-        dr1, dr2, da11, da12, da22, dm1, dm2 = _direct_terms(pi, pd, gd, pdd, gdd, pt)
+        dr1, dr2, da11, da12, da22, dm1, dm2 = _direct_terms(pi, pd, gd, pdd, gdd, pt, eff, x[0], x[1], acmu)
         if free:
-            dpdd, dgdd = _accel_sens(pt, dphi, dpd, dgd, dl1, dl2, dz1, dz2, pdd, gdd,
+            dpdd, dgdd = _accel_sens(pt, dphi, dgam, dpd, dgd, dl1, dl2, dz1, dz2, pdd, gdd,
                                      dr1, dr2, da11, da12, da22)
             dS[0, j] = dpd
             dS[1, j] = dgd
@@ -332,14 +438,14 @@ def _reaches_stop(xa, x, kk, hs, plim, glim):
 
 
 @njit(cache=True, inline="always")
-def _first_stage(th, pax, gax, cax, coef, k0, eff0, x, c, m, S, vary, n_g, k1, aux, d1, daux, tg,
+def _first_stage(th, pax, gax, cax, coef, k0, eff, x, c, m, S, vary, n_g, k1, aux, d1, daux, tg,
                  cols, row, out, sout, mcoef, mv):
     """Stage 1 at grid row ``row`` (also the next step's first stage): k1, aux and d1,
     and the outputs and their sensitivities of that row."""
-    rhs(th, pax, gax, cax, coef, k0, eff0, x, c, m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+    rhs(th, pax, gax, cax, coef, k0, eff, x, c, m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
         0.0, 0.0, False, k1, aux)
     if S.shape[1]:
-        sens_stage(th, pax, gax, cax, coef, k0, x, c, m, S, vary, n_g, aux, d1, daux, True, tg, mcoef, mv)
+        sens_stage(th, pax, gax, cax, coef, k0, eff, x, c, m, S, vary, n_g, aux, d1, daux, True, tg, mcoef, mv)
         store_sens(sout, row, S, daux, cols)
     for i in range(4):
         out[row, i] = x[i]
@@ -347,17 +453,17 @@ def _first_stage(th, pax, gax, cax, coef, k0, eff0, x, c, m, S, vary, n_g, k1, a
 
 
 @njit(cache=True, inline="always")
-def _later_stage(th, pax, gax, cax, coef, k0, eff0, xa, kp, hc, c, m, Sa, dp, vary, n_g,
+def _later_stage(th, pax, gax, cax, coef, k0, eff, xa, kp, hc, c, m, Sa, dp, vary, n_g,
                  xs, k, aux_s, Ss, d, daux, tg, mcoef, mv):
     """RK4 stage at xs = xa + hc kp (and Ss = Sa + hc dp): k and, with sensitivities, d."""
     stage_point(xs, xa, hc, kp)
-    rhs(th, pax, gax, cax, coef, k0, eff0, xs, c, m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+    rhs(th, pax, gax, cax, coef, k0, eff, xs, c, m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
         0.0, 0.0, False, k, aux_s)
     if Sa.shape[1]:
         for i in range(8):
             for j in range(Sa.shape[1]):
                 Ss[i, j] = Sa[i, j] + hc * dp[i, j]
-        sens_stage(th, pax, gax, cax, coef, k0, xs, c, m, Ss, vary, n_g, aux_s, d, daux, False, tg,
+        sens_stage(th, pax, gax, cax, coef, k0, eff, xs, c, m, Ss, vary, n_g, aux_s, d, daux, False, tg,
                    mcoef, mv)
 
 
@@ -377,7 +483,7 @@ def _keep_start(x, k1, aux, S, d1, xa, k1a, auxa, Sa, d1a):
 
 
 @njit(cache=True)
-def _rk4_stages(th, pax, gax, cax, coef, k0, eff0, t, cmu, n, kk, h, m, xa, k1a, Sa, d1a, vary, n_g,
+def _rk4_stages(th, pax, gax, cax, coef, k0, eff, t, cmu, n, kk, h, m, xa, k1a, Sa, d1a, vary, n_g,
                 x, xs, k2, k3, k4, aux_s, Ss, d2, d3, d4, daux, tg, mcoef, mv):
     """Stages 2 to 4 of a step of ``kk`` intervals from row n (stage 1: k1a, d1a at xa,
     Sa) and the new state x; returns the step length hs [s] and hs / 6. One interval
@@ -390,11 +496,11 @@ def _rk4_stages(th, pax, gax, cax, coef, k0, eff0, t, cmu, n, kk, h, m, xa, k1a,
     else:
         cm = cmu[n]
         c4 = cmu[n]
-    _later_stage(th, pax, gax, cax, coef, k0, eff0, xa, k1a, hh, cm, m, Sa, d1a, vary, n_g,
+    _later_stage(th, pax, gax, cax, coef, k0, eff, xa, k1a, hh, cm, m, Sa, d1a, vary, n_g,
                  xs, k2, aux_s, Ss, d2, daux, tg, mcoef, mv)
-    _later_stage(th, pax, gax, cax, coef, k0, eff0, xa, k2, hh, cm, m, Sa, d2, vary, n_g,
+    _later_stage(th, pax, gax, cax, coef, k0, eff, xa, k2, hh, cm, m, Sa, d2, vary, n_g,
                  xs, k3, aux_s, Ss, d3, daux, tg, mcoef, mv)
-    _later_stage(th, pax, gax, cax, coef, k0, eff0, xa, k3, hs, c4, m, Sa, d3, vary, n_g,
+    _later_stage(th, pax, gax, cax, coef, k0, eff, xa, k3, hs, c4, m, Sa, d3, vary, n_g,
                  xs, k4, aux_s, Ss, d4, daux, tg, mcoef, mv)
     h6 = hs / 6.0
     rk4_update(x, xa, h6, k1a, k2, k3, k4)
@@ -440,8 +546,8 @@ def _fill_long_step(out, sout, cols, n, kk, hs, xa, x, k1a, k1, auxa, aux, Sa, S
 
 
 @njit(cache=True)
-def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, cols, out, sout, mcoef):
-    """Free motion (no effects) with RK4 steps of up to ``kmax`` grid intervals, and
+def simulate_sens_into(th, pax, gax, cax, coef, k0, eff, t, cmu, x0, kmax, S0, vary, cols, out, sout, mcoef):
+    """Free motion (the effects ``eff`` without a history) with RK4 steps of up to ``kmax`` grid intervals, and
     optionally forward sensitivities; fills ``out`` (N, 12); returns the stop index.
 
     With ``kmax`` = 1 every step is one grid interval and ``out`` is what
@@ -454,7 +560,8 @@ def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, 
     linearly; only the end rows have the exact ones.
 
     ``S0`` (8, nc): initial sensitivities (d x0 / d column); columns j < len(vary) are
-    parameter vary[j] (packed index), the next ``mcoef.shape[0]`` the coefficients of
+    parameter or effect field vary[j] (packed index, or ``V_EFFECT`` + effect index),
+    the next ``mcoef.shape[0]`` the coefficients of
     the table modes ``mcoef`` (packed node data on the table's axes, added to ``coef``
     times the coefficient), the rest initial-condition directions (no direct term).
     ``sout`` (N, len(cols), nc) receives d out[:, cols] / d column. nc = 0: no
@@ -487,14 +594,13 @@ def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, 
     mv = np.empty((mcoef.shape[0], 4))
     plim = th[P_PHI_LIMIT]
     glim = th[P_GAMMA_LIMIT]
-    eff0 = np.zeros(N_EFFECTS)
     m = MODE_FREE
     stop = -1
     if clamp_sens(x, S, plim, glim):
         m = MODE_STOPPED
         stop = 0
     h = (t[n_t - 1] - t[0]) / (n_t - 1) if n_t > 1 else 1.0
-    _first_stage(th, pax, gax, cax, coef, k0, eff0, x, cmu[0], m, S, vary, n_g, k1, aux, d1, daux,
+    _first_stage(th, pax, gax, cax, coef, k0, eff, x, cmu[0], m, S, vary, n_g, k1, aux, d1, daux,
                  tg, cols, 0, out, sout, mcoef, mv)
     n = 0
     while n < n_t - 1:
@@ -502,7 +608,7 @@ def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, 
         # keep the start of the step
         _keep_start(x, k1, aux, S, d1, xa, k1a, auxa, Sa, d1a)
         while True:
-            hs, h6 = _rk4_stages(th, pax, gax, cax, coef, k0, eff0, t, cmu, n, kk, h, m, xa, k1a, Sa,
+            hs, h6 = _rk4_stages(th, pax, gax, cax, coef, k0, eff, t, cmu, n, kk, h, m, xa, k1a, Sa,
                                  d1a, vary, n_g, x, xs, k2, k3, k4, aux_s, Ss, d2, d3, d4, daux, tg,
                                  mcoef, mv)
             if kk > 1 and m == MODE_FREE and _reaches_stop(xa, x, kk, hs, plim, glim):
@@ -514,7 +620,7 @@ def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, 
         if m == MODE_FREE and clamp_sens(x, S, plim, glim):
             m = MODE_STOPPED
             stop = nn
-        _first_stage(th, pax, gax, cax, coef, k0, eff0, x, cmu[nn], m, S, vary, n_g, k1, aux, d1,
+        _first_stage(th, pax, gax, cax, coef, k0, eff, x, cmu[nn], m, S, vary, n_g, k1, aux, d1,
                      daux, tg, cols, nn, out, sout, mcoef, mv)
         if kk > 1:
             _fill_long_step(out, sout, cols, n, kk, hs, xa, x, k1a, k1, auxa, aux, Sa, S, d1a, d1)
@@ -523,10 +629,10 @@ def simulate_sens_into(th, pax, gax, cax, coef, k0, t, cmu, x0, kmax, S0, vary, 
 
 
 @njit(cache=True, nogil=True)  # run on several threads (ftbsysid.model.threads)
-def simulate_sens_batch(th, pax, gax, cax, coef, k0, t_cat, cmu_cat, offsets, x0s, kmax, vary,
+def simulate_sens_batch(th, pax, gax, cax, coef, k0, eff, t_cat, cmu_cat, offsets, x0s, kmax, vary,
                         n_ic, cols, out, sout, stops, mcoef, c0s):
-    """All runs for one parameter vector, with sensitivities to the parameters
-    ``vary`` (shared columns 0..n_g-1), to the coefficients of the table modes ``mcoef``
+    """All runs for one parameter vector and effects ``eff``, with sensitivities to the
+    parameters and effect fields ``vary`` (shared columns 0..n_g-1), to the coefficients of the table modes ``mcoef``
     (shared columns n_g..n_g+n_m-1) and, when ``n_ic`` = 4, to the run's own initial
     phi, gamma, phi_d, gamma_d (the last four columns). The lags start steady at the
     initial attitude on the blowing ``c0s[r]``, so their initial sensitivities are the
@@ -560,5 +666,5 @@ def simulate_sens_batch(th, pax, gax, cax, coef, k0, t_cat, cmu_cat, offsets, x0
                     S0[4 + i, i_ic + q] = tg[i, q]
             S0[2, i_ic + 2] = 1.0
             S0[3, i_ic + 3] = 1.0
-        stops[r] = simulate_sens_into(th, pax, gax, cax, coef, k0, t_cat[a:b], cmu_cat[a:b], x0s[r],
+        stops[r] = simulate_sens_into(th, pax, gax, cax, coef, k0, eff, t_cat[a:b], cmu_cat[a:b], x0s[r],
                                       kmax, S0, vary, cols, out[a:b], sout[a:b], mcoef)
