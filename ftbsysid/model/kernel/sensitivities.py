@@ -9,7 +9,8 @@ delays or the second-order blowing: ``model.sensitivity.sensitivities_supported`
 The derivatives are those of the RK4 map itself (each stage differentiated: dk =
 F_x(x_s) S_s + F_p(x_s) with S_s the sensitivity at the stage point), so they equal
 the limit of finite differences of the simulated outputs, not just the sensitivities
-of the exact solution. Sensitivity columns ``S`` (8, nc) are d x[0..7] / d column. Array layout: :mod:`ftbsysid.model.kernel.layout`.
+of the exact solution. Sensitivity columns ``S`` (8, nc) are d x[0..7] / d column.
+Array layout: :mod:`ftbsysid.model.kernel.layout`.
 """
 
 from __future__ import annotations
@@ -547,8 +548,9 @@ def _fill_long_step(out, sout, cols, n, kk, hs, xa, x, k1a, k1, auxa, aux, Sa, S
 
 @njit(cache=True)
 def simulate_sens_into(th, pax, gax, cax, coef, k0, eff, t, cmu, x0, kmax, S0, vary, cols, out, sout, mcoef):
-    """Free motion (the effects ``eff`` without a history) with RK4 steps of up to ``kmax`` grid intervals, and
-    optionally forward sensitivities; fills ``out`` (N, 12); returns the stop index.
+    """Free motion (the effects ``eff`` without a history) with RK4 steps of up to
+    ``kmax`` grid intervals, and optionally forward sensitivities; fills ``out`` (N, 12);
+    returns the stop index.
 
     With ``kmax`` = 1 every step is one grid interval and ``out`` is what
     :func:`simulate_into` gives (same operations). With ``kmax`` > 1 a step spans
