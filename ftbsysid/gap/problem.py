@@ -265,7 +265,7 @@ class GapProblem:
         return J
 
     def _exact_free_columns(self, J: np.ndarray, th: np.ndarray, eff: Effects, ic: np.ndarray,
-                            s: np.ndarray, steps: np.ndarray) -> frozenset[str]:
+                            s: np.ndarray, steps: np.ndarray) -> frozenset[str] | None:
         """Fill the free runs' columns of the globals, the effect fields and the initial
         conditions from the compiled forward sensitivities (exact derivatives of the same
         RK4 map on the sample grid, one pass instead of a simulation per column) when
