@@ -5,7 +5,8 @@ wrappers are ``ftbsysid.model.tables`` and ``ftbsysid.model.simulate``. Modules,
 dependency order: :mod:`.layout` (indices of the parameter, effect, state and output
 arrays, the run modes), :mod:`.interp` (the tables' interpolant and its gradient),
 :mod:`.rhs` (the right-hand side, the inputs, the stops), :mod:`.integrate` (RK4 on the
-grid, one run or a batch) and :mod:`.sensitivities` (forward sensitivities, long steps).
+grid, one run or a batch), :mod:`.stage_sens` (the sensitivities' derivative at one stage)
+and :mod:`.sensitivities` (forward sensitivities through the RK4 steps, long steps).
 
 numba's cache checks only the file of the function it compiled, and a caller's cached
 code contains its compiled callees: after editing one module here, delete the
@@ -33,9 +34,9 @@ from .rhs import (
 from .integrate import (
     history_at, rk4_update, simulate_batch, simulate_into, stage_point, store_row,
 )
+from .stage_sens import sens_stage
 from .sensitivities import (
-    clamp_sens, hermite_weights, sens_stage, simulate_sens_batch, simulate_sens_into,
-    store_sens,
+    clamp_sens, hermite_weights, simulate_sens_batch, simulate_sens_into, store_sens,
 )
 
 __all__ = [
