@@ -227,8 +227,9 @@ def gap_data(campaign: Any, use_steps: bool = True) -> GapData:
         When the campaign has neither free nor usable step runs.
     """
     runs = list(getattr(campaign, "free", ())) + list(getattr(campaign, "closed_loop", ()) or ())
-    # an accelerometer that clipped leaves gaps in gamma_dd only: those samples get no weight
-    free = prepare_free_runs(runs, FREE_COLUMNS, maskable=("gamma_dd",)) if runs else []
+    # a clipped accelerometer or balance leaves gaps in gamma_dd or M_gamma only: those
+    # samples get no weight; phi and gamma carry the motion and must be complete
+    free = prepare_free_runs(runs, FREE_COLUMNS, maskable=("M_gamma", "gamma_dd")) if runs else []
     noise = []
     for run in runs:
         try:

@@ -270,8 +270,10 @@ class GapDiagnosis:
         the base fit's clock offsets and initial conditions."""
         s = self.settings
         say = progress or (lambda _m: None)
-        params, tables, ics, shifts0, db = resolve_base(campaign, base, tables, say)
+        # the campaign's data first: a run the diagnosis cannot take is refused before
+        # minutes of identifying the base
         data = gap_data(campaign, use_steps=s.use_steps)
+        params, tables, ics, shifts0, db = resolve_base(campaign, base, tables, say)
         if holdout:
             unknown = set(holdout) - set(data.run_ids)
             if unknown:

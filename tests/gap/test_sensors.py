@@ -10,7 +10,7 @@ import pytest
 import ftbsysid
 from ftbsysid.datasets import load_truth
 from ftbsysid.gap import candidates as cand
-from ftbsysid.gap.data import ACCEL_RELEASE_S, FREE_CHANNELS, GapData, gap_data
+from ftbsysid.gap.data import ACCEL_RELEASE_S, FREE_CHANNELS, FREE_COLUMNS, GapData, gap_data
 from ftbsysid.gap.refit import refit, residuals_by_run
 from ftbsysid.model.params import pack_params
 
@@ -83,27 +83,48 @@ def test_an_accelerometer_scale_error_is_testable_and_recovered(accel_campaign, 
         assert abs(fit.values["accel_scale"] - truth_value) < 3 * se, (fit.values, se)
 
 
-def test_a_clipped_accelerometer_leaves_gaps_without_weight(null_campaign):
-    """Masked gamma_dd samples in a free segment (an accelerometer that clipped) are
-    not an error: the run is kept, and those samples, and only those, carry no weight
-    (their residual is 0 whatever the model); a masked phi is still refused."""
+@pytest.mark.parametrize("column", ["gamma_dd", "M_gamma"])
+def test_a_clipped_accelerometer_or_balance_leaves_gaps_without_weight(null_campaign, column):
+    """Masked gamma_dd or M_gamma samples in a free segment (an accelerometer or a
+    balance that clipped) are not an error: the run is kept, and those samples, and only
+    those, carry no weight (their residual is 0 whatever the model); a masked phi is
+    still refused."""
     from ftbsysid.fits.free import FreeFitError, prepare_free_runs
 
+    c = FREE_COLUMNS.index(column)
     camp = ftbsysid.load_campaign(null_campaign)
     run = camp.free[0]
     free_t = run.free_segment()["t"].to_numpy()
     hole = (run.data["t"] > free_t[300]) & (run.data["t"] < free_t[320])
-    run.data.loc[hole, "gamma_dd"] = np.nan
+    run.data.loc[hole, column] = np.nan
     data = gap_data(camp)
     d = next(x for x in data.free if x.run_id == run.run_id)
-    masked = ~np.isfinite(d.y[:, GDD])
-    assert 15 <= masked.sum() <= 25 and np.all(np.isfinite(np.delete(d.y, GDD, axis=1)))
+    masked = ~np.isfinite(d.y[:, c])
+    assert 15 <= masked.sum() <= 25 and np.all(np.isfinite(np.delete(d.y, c, axis=1)))
     truth = load_truth(null_campaign)
     fit = refit(GapData(data.free, (), data.free_noise), truth.tables(), pack_params(truth.spec.model), None,
                 fix_globals=True, max_nfev=5)
     r = residuals_by_run(data, truth.tables(), fit)[run.run_id]
-    assert np.all(r[masked, GDD] == 0.0) and np.all(np.isfinite(r))
-    assert np.count_nonzero(r[~masked, GDD]) == (~masked).sum()
+    assert np.all(r[masked, c] == 0.0) and np.all(np.isfinite(r))
+    assert np.count_nonzero(r[~masked, c]) == (~masked).sum()
     run.data.loc[hole, "phi"] = np.nan
     with pytest.raises(FreeFitError, match="masked"):
         prepare_free_runs([run], ("phi", "gamma", "gamma_dd"), maskable=("gamma_dd",))
+
+
+def test_a_masked_phi_is_refused_before_the_base_is_identified(null_campaign, monkeypatch):
+    """The diagnosis reads the campaign's runs before it identifies the base: a run it
+    cannot take is refused at once, not after the static database and the fits."""
+    import ftbsysid.gap.diagnose as dg
+    from ftbsysid.fits.free import FreeFitError
+
+    def identified(*_a, **_k):
+        raise AssertionError("the base was identified before the data were checked")
+
+    monkeypatch.setattr(dg, "resolve_base", identified)
+    camp = ftbsysid.load_campaign(null_campaign)
+    run = camp.free[0]
+    free_t = run.free_segment()["t"].to_numpy()
+    run.data.loc[(run.data["t"] > free_t[300]) & (run.data["t"] < free_t[302]), "phi"] = np.nan
+    with pytest.raises(FreeFitError, match=f"{run.run_id}: .* masked"):
+        dg.GapDiagnosis().fit(camp)
