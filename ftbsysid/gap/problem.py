@@ -22,7 +22,8 @@ from ftbsysid.gap.data import FREE_COLUMNS, GapData
 from ftbsysid.model import StaticTables
 from ftbsysid.model.effects import EFFECTS, SENSOR_FIELDS, Effects, apply_sensor_effects
 from ftbsysid.model.params import PACKED_NAMES
-from ftbsysid.model.sensitivity import SENS_EFFECT_FIELDS, effect_vary_code, sensitivities_supported
+from ftbsysid.model.sensitivity import (SENS_EFFECT_FIELDS, dead_time_inert, effect_vary_code,
+                                       sensitivities_supported)
 from ftbsysid.model.simulate import LockedInputs, locked_inputs, simulate_locked_many
 
 __all__ = ["FAST_JAC", "GapProblem", "effect_fields"]
@@ -89,6 +90,7 @@ class GapProblem:
         self.a_sig = np.array([float(v[1]) for v in a.values()])
         self._step_inert: set[str] = set()  # effect fields whose step column is exactly 0 (jac)
         self._locked: list[LockedInputs] | None = None  # the step runs' inputs (step_predictions)
+        self._steady: bool | None = None  # every free run's blowing constant (_exact_free_columns)
 
     # -- x <-> pieces ----------------------------------------------------------------
     def split(self, x: np.ndarray) -> tuple[np.ndarray, Effects, np.ndarray]:
@@ -270,15 +272,19 @@ class GapProblem:
         conditions from the compiled forward sensitivities (exact derivatives of the same
         RK4 map on the sample grid, one pass instead of a simulation per column) when
         the model has no effect with a history on (the sensitivities do not model
-        delays): returns the effect fields filled (all but a history effect's field,
+        delays; a blowing dead time on free runs of constant blowing changes nothing,
+        :func:`~ftbsysid.model.sensitivity.dead_time_inert`, and its column is zero): returns the effect fields filled (all but a history effect's field,
         differenced by the caller), or None and nothing filled.
         The sensors' lag and scale act on the outputs after the simulation: linear in
         them, they act on the derivatives as on the outputs, and their own columns are
         differences of the sensed outputs of the one simulation."""
         p = self.prob
-        ek = eff.kernel_array()
+        if self._steady is None:
+            self._steady = dead_time_inert(p.c_cat, p.offsets)
+        ek = (replace(eff, T_d=0.0) if self._steady else eff).kernel_array()
         if not sensitivities_supported(ek):
             return None
+        inert = ("T_d",) if self._steady else ()
         p.eff = ek
         sens_fields = [k for k, f in enumerate(self.efields) if f in SENS_EFFECT_FIELDS]
         codes = np.array(list(self.vary) + [effect_vary_code(self.efields[k]) for k in sens_fields], np.int64)
@@ -305,7 +311,7 @@ class GapProblem:
                 col = np.zeros((n, p.no))
                 col[a:b] = -so[a:b, :, n_v + k] * p.w[a:b]
                 J[:nfree, self.n_g + self.n_e + 4 * r + k] = col.ravel()
-        return frozenset(f for f in self.efields if f in SENS_EFFECT_FIELDS or f in SENSOR_FIELDS)
+        return frozenset(f for f in self.efields if f in SENS_EFFECT_FIELDS or f in SENSOR_FIELDS or f in inert)
 
     def _sensor_columns(self, J: np.ndarray, out: np.ndarray, eff: Effects, s: np.ndarray,
                         steps: np.ndarray) -> None:

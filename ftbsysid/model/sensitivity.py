@@ -21,7 +21,7 @@ from .effects import KERNEL_FIELDS, NO_EFFECTS_ARRAY
 from .tables import PackedTables
 from .threads import run_order, run_pieces
 
-__all__ = ["SENS_EFFECT_FIELDS", "dynamic_effects_off", "effect_vary_code", "sensitivities_supported",
+__all__ = ["SENS_EFFECT_FIELDS", "dead_time_inert", "dynamic_effects_off", "effect_vary_code", "sensitivities_supported",
            "simulate_sens_raw"]
 
 
@@ -51,6 +51,25 @@ def sensitivities_supported(eff: np.ndarray) -> bool:
     """True when :func:`simulate_sens_raw` models ``eff`` (an ``Effects.kernel_array()``):
     no effect with a history (delay, dead time, second-order blowing) switched on."""
     return not np.any(np.asarray(eff)[_HISTORY_MAGNITUDES] != 0.0)
+
+
+def dead_time_inert(cmu_cat: np.ndarray, offsets: np.ndarray) -> bool:
+    """True when every run's blowing input is constant, so that a blowing dead time
+    changes nothing in them.
+
+    The dead time only delays the input, and the kernel holds the input at its first
+    value before a run starts: on a constant input the runs' simulation and
+    sensitivities are those without it, and its own column is zero.
+
+    Parameters
+    ----------
+    cmu_cat : ndarray
+        The runs' concatenated blowing inputs [-].
+    offsets : ndarray
+        Run r is ``cmu_cat[offsets[r]:offsets[r + 1]]``.
+    """
+    c = np.asarray(cmu_cat)
+    return all(bool(np.all(c[a:b] == c[a])) for a, b in zip(offsets[:-1], offsets[1:]) if b > a)
 
 
 def effect_vary_code(field: str) -> int:

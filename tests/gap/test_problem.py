@@ -98,3 +98,36 @@ def test_effect_with_a_history_falls_back_to_differences(null_inputs):
     steps[prob.n_g] = 1e-4
     J = prob.jac(x, steps, prob.residual(x))
     assert np.linalg.norm(J[:prob.prob.y.size, prob.n_g]) > 0
+
+
+def test_a_dead_time_on_constant_blowing_keeps_the_exact_columns(null_inputs):
+    """A blowing dead time delays only the blowing input, and the null campaign's free
+    runs blow at a constant C_mu: the dead time changes nothing in them, so every
+    column is exact (the dead time's own is zero, as its central differences are), and
+    the columns are those of the same problem without it. With one run's blowing
+    stepped the dead time acts, and the columns fall back to differences."""
+    from dataclasses import replace
+
+    from ftbsysid.gap.data import GapData
+
+    data, tables, th = null_inputs
+    assert all(np.all(d.cmu == d.cmu[0]) for d in data.free)
+    prob, x, steps = _effect_problem(null_inputs, "blowing_dead_time", {"T_d": 0.02})
+    steps[prob.n_g] = 1e-4
+    th_, eff, ic = prob.split(x)
+    J = np.zeros((prob.prob.y.size, prob.n_x))
+    assert prob._exact_free_columns(J, th_, eff, ic, prob.shifts(x), steps) == frozenset({"T_d"})
+    nfree = prob.prob.y.size
+    c = (prob.residual(x + steps[prob.n_g] * np.eye(x.size)[prob.n_g])
+         - prob.residual(x - steps[prob.n_g] * np.eye(x.size)[prob.n_g]))[:nfree]
+    assert not np.any(J[:, prob.n_g]) and not np.any(c)
+    x0 = x.copy()
+    x0[prob.n_g] = 0.0
+    J0 = np.zeros_like(J)
+    prob._exact_free_columns(J0, *prob.split(x0), prob.shifts(x0), steps)
+    assert np.array_equal(J, J0)
+    d0 = data.free[0]
+    stepped = replace(d0, cmu=np.where(d0.t > d0.t[d0.t.size // 2], d0.cmu + 0.01, d0.cmu))
+    blown = GapData((stepped, *data.free[1:]), data.step, data.free_noise)
+    prob2 = GapProblem(blown, tables, th, "blowing_dead_time", prob.vary_names, effect_values={"T_d": 0.02})
+    assert prob2._exact_free_columns(np.zeros_like(J), th_, eff, ic, prob.shifts(x), steps) is None
