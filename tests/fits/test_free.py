@@ -160,3 +160,18 @@ def test_second_start_escapes_a_local_minimum(tmp_path):
     assert two.result.fit.cost < one.result.fit.cost - 10.0
     e = two.result.parameters["tau_gamma"]
     assert abs(e.value - truth.spec.model.tau_gamma) < 3 * e.stderr
+
+
+def test_a_model_that_misses_the_motion_is_warned(unstable, tmp_path):
+    """The fit of the right model leaves the noise (rms about 1 x the floor: no
+    warning); the same runs with a Coulomb torque of 0.004 N m in the gamma bearing,
+    which the model lacks, leave several times the noise in gamma, and the warning names
+    that channel and its worst run."""
+    res, _ = unstable
+    assert not [w for w in res.result.fit.warnings if "misses the free motion" in w]
+    spec = CampaignSpec().updated({"model": OFF_PAPER_MODEL, "plan": {**FREE_ONLY_PLAN, "n_free": 3},
+                                   "effects": {"coulomb_gamma": 0.004}})
+    make_campaign(tmp_path, seed=21, spec=spec, truth_series=False)
+    fric, _ = _fit(tmp_path, starts=1, divergence=False)
+    miss = [w for w in fric.result.fit.warnings if "misses the free motion" in w]
+    assert miss and "in gamma" in miss[0] and "run_" in miss[0], fric.result.fit.warnings

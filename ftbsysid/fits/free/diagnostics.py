@@ -89,6 +89,44 @@ def clock_warnings(data: Sequence[FreeRunData], shifts: np.ndarray, shift_sd: np
     return []
 
 
+#: A fitted output whose residual rms exceeds this many times its noise floor says the
+#: model misses the motion: on runs it describes the rms is 0.9-1.15 times the floor.
+MISFIT_RATIO = 2.0
+
+
+def misfit_warnings(data: Sequence[FreeRunData], resid: Sequence[np.ndarray], outputs: Sequence[str],
+                    ratio: float = MISFIT_RATIO) -> list[str]:
+    """Outputs whose residual is far above the noise (rms over all runs above ``ratio``
+    times the floor), with the worst run: the model lacks something these runs show, and
+    its estimates and sigmas then describe a compromise, not the rig.
+
+    Parameters
+    ----------
+    data : sequence of FreeRunData
+        The fitted runs (their ``sigma`` is each output's noise floor).
+    resid : sequence of ndarray
+        Per run, the (n, no) residual at the fit [the outputs' units].
+    outputs : sequence of str
+        The fitted outputs, in the residual's column order.
+    ratio : float
+        The threshold [-].
+    """
+    warns = []
+    for c, name in enumerate(outputs):
+        per_run = [float(np.sqrt(np.mean((r[:, c] / d.sigma[c]) ** 2))) for d, r in zip(data, resid) if len(r)]
+        if not per_run:
+            continue
+        total = float(np.sqrt(np.sum([np.sum((r[:, c] / d.sigma[c]) ** 2) for d, r in zip(data, resid)])
+                              / sum(len(r) for r in resid)))
+        if total > ratio:
+            k = int(np.argmax(per_run))
+            warns.append(f"the model misses the free motion: the residual in {name} is {total:.1f} x its noise "
+                         f"(worst {data[k].run_id}: {per_run[k]:.1f} x); it lacks something these runs show, so "
+                         "the estimates and their sigma describe a compromise, not the rig "
+                         "(`ftbsysid gap` looks for what is missing)")
+    return warns
+
+
 def run_divergence_check(fitted: ModelParams, fit_tables: StaticTables, static: Any, prob: OutputErrorProblem,
                          x: np.ndarray, unc: Uncertainty, names: Sequence[str],
                          converged: bool) -> dict[str, Any]:

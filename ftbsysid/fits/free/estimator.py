@@ -315,6 +315,7 @@ class FreeFit:
         z = x[prob.i_z: prob.i_s]
         shifts = prob.clock_shifts(x)
         shift_sd = np.sqrt(np.clip(np.diag(unc.crb.cov)[prob.i_s: prob.i_s + prob.n_s], 0.0, None))
+        warns = diag.misfit_warnings(data, prob.per_run(unc.resid), self.outputs) + warns
         warns += diag.clock_warnings(data, shifts, shift_sd, prob.n_s)
         warns += support_warnings(static, data, names, unc.sig, unc.var_table)
         res = FitResult(
