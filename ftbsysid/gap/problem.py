@@ -273,8 +273,9 @@ class GapProblem:
         RK4 map on the sample grid, one pass instead of a simulation per column) when
         the model has no effect with a history on (the sensitivities do not model
         delays; a blowing dead time on free runs of constant blowing changes nothing,
-        :func:`~ftbsysid.model.sensitivity.dead_time_inert`, and its column is zero): returns the effect fields filled (all but a history effect's field,
-        differenced by the caller), or None and nothing filled.
+        :func:`~ftbsysid.model.sensitivity.dead_time_inert`, and its column is zero):
+        returns the effect fields filled (all but a history effect's field, differenced
+        by the caller), or None and nothing filled.
         The sensors' lag and scale act on the outputs after the simulation: linear in
         them, they act on the derivatives as on the outputs, and their own columns are
         differences of the sensed outputs of the one simulation."""

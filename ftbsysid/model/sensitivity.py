@@ -21,8 +21,8 @@ from .effects import KERNEL_FIELDS, NO_EFFECTS_ARRAY
 from .tables import PackedTables
 from .threads import run_order, run_pieces
 
-__all__ = ["SENS_EFFECT_FIELDS", "dead_time_inert", "dynamic_effects_off", "effect_vary_code", "sensitivities_supported",
-           "simulate_sens_raw"]
+__all__ = ["SENS_EFFECT_FIELDS", "dead_time_inert", "dynamic_effects_off", "effect_vary_code",
+           "sensitivities_supported", "simulate_sens_raw"]
 
 
 #: Entries of ``Effects.kernel_array()`` that switch on an effect with a history (the

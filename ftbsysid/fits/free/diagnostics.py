@@ -111,13 +111,14 @@ def misfit_warnings(data: Sequence[FreeRunData], resid: Sequence[np.ndarray], ou
     ratio : float
         The threshold [-].
     """
-    warns = []
+    warns: list[str] = []
+    n = sum(len(r) for r in resid)
+    if not n:
+        return warns
     for c, name in enumerate(outputs):
-        per_run = [float(np.sqrt(np.mean((r[:, c] / d.sigma[c]) ** 2))) for d, r in zip(data, resid) if len(r)]
-        if not per_run:
-            continue
-        total = float(np.sqrt(np.sum([np.sum((r[:, c] / d.sigma[c]) ** 2) for d, r in zip(data, resid)])
-                              / sum(len(r) for r in resid)))
+        ss = np.array([float(np.sum((r[:, c] / d.sigma[c]) ** 2)) for d, r in zip(data, resid)])
+        per_run = np.sqrt(ss / np.maximum([len(r) for r in resid], 1))
+        total = float(np.sqrt(ss.sum() / n))
         if total > ratio:
             k = int(np.argmax(per_run))
             warns.append(f"the model misses the free motion: the residual in {name} is {total:.1f} x its noise "
