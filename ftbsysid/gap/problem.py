@@ -90,7 +90,8 @@ class GapProblem:
         self.a_sig = np.array([float(v[1]) for v in a.values()])
         self._step_inert: set[str] = set()  # effect fields whose step column is exactly 0 (jac)
         self._locked: list[LockedInputs] | None = None  # the step runs' inputs (step_predictions)
-        self._steady: bool | None = None  # every free run's blowing constant (_exact_free_columns)
+        # every free run blows at a constant C_mu: a dead time changes nothing in them
+        self._steady = bool(self.nf) and dead_time_inert(self.prob.c_cat, self.prob.offsets)
 
     # -- x <-> pieces ----------------------------------------------------------------
     def split(self, x: np.ndarray) -> tuple[np.ndarray, Effects, np.ndarray]:
@@ -280,8 +281,6 @@ class GapProblem:
         them, they act on the derivatives as on the outputs, and their own columns are
         differences of the sensed outputs of the one simulation."""
         p = self.prob
-        if self._steady is None:
-            self._steady = dead_time_inert(p.c_cat, p.offsets)
         ek = (replace(eff, T_d=0.0) if self._steady else eff).kernel_array()
         if not sensitivities_supported(ek):
             return None

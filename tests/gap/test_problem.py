@@ -103,9 +103,10 @@ def test_effect_with_a_history_falls_back_to_differences(null_inputs):
 def test_a_dead_time_on_constant_blowing_keeps_the_exact_columns(null_inputs):
     """A blowing dead time delays only the blowing input, and the null campaign's free
     runs blow at a constant C_mu: the dead time changes nothing in them, so every
-    column is exact (the dead time's own is zero, as its central differences are), and
-    the columns are those of the same problem without it. With one run's blowing
-    stepped the dead time acts, and the columns fall back to differences."""
+    column is exact: the dead time's own is zero, as its central differences are, and
+    the others agree with central differences of the residual simulated with the dead
+    time on (the delayed-input path of the simulator). With one run's blowing stepped
+    the dead time acts, and the columns fall back to differences."""
     from dataclasses import replace
 
     from ftbsysid.gap.data import GapData
@@ -121,11 +122,11 @@ def test_a_dead_time_on_constant_blowing_keeps_the_exact_columns(null_inputs):
     c = (prob.residual(x + steps[prob.n_g] * np.eye(x.size)[prob.n_g])
          - prob.residual(x - steps[prob.n_g] * np.eye(x.size)[prob.n_g]))[:nfree]
     assert not np.any(J[:, prob.n_g]) and not np.any(c)
-    x0 = x.copy()
-    x0[prob.n_g] = 0.0
-    J0 = np.zeros_like(J)
-    prob._exact_free_columns(J0, *prob.split(x0), prob.shifts(x0), steps)
-    assert np.array_equal(J, J0)
+    for j in list(range(0, prob.n_g, 3)) + [prob.n_g + prob.n_e + k for k in range(4)]:
+        h = 1e-3 * steps[j]
+        e = h * np.eye(x.size)[j]
+        cd = (prob.residual(x + e) - prob.residual(x - e))[:nfree] / (2 * h)
+        assert np.linalg.norm(J[:, j] - cd) <= 1e-4 * np.linalg.norm(cd), j
     d0 = data.free[0]
     stepped = replace(d0, cmu=np.where(d0.t > d0.t[d0.t.size // 2], d0.cmu + 0.01, d0.cmu))
     blown = GapData((stepped, *data.free[1:]), data.step, data.free_noise)
